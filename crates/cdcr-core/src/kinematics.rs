@@ -1,0 +1,681 @@
+//! Kinematics of one PCC section (paper eqs 1–10, 12, 29).
+//!
+//! Three spaces: actuation space `L` (the four cable length changes `Δl_i`, cm), joint space
+//! `Θ = (θ, α)` (rad) and task space `W` (tip position, cm). Maps between them:
+//!
+//! | map | function | paper |
+//! |---|---|---|
+//! | `Θ → L` | [`cable_length_changes`] | eq 2 |
+//! | `L → Θ` | [`joint_from_cable_lengths`] | eqs 3–4, read with `atan2`/`hypot` |
+//! | `Θ → R` | [`orientation`] | eq 5 |
+//! | `Θ → W` | [`tip_position`] | eq 6 scaled by `l` |
+//! | `(R, q) → Θ` | [`joint_from_pose`], [`joint_from_orientation`] | eqs 9–10 |
+//! | `W → Θ` | [`inverse_kinematics`] | from eq 6: `θ = 2·atan2(ρ, z)` |
+//! | `Θ̇ → Ẇ` | [`jacobian`] | eq 12, re-derived |
+//! | `Θ̇ → L̇` | [`cable_speeds`] | eq 29 |
+//!
+//! The tip position is `l·(cos α·g(θ), sin α·g(θ), h(θ))` with `g(θ) = (1 − cos θ)/θ` and
+//! `h(θ) = sin θ/θ`; near `θ = 0` both (and their derivatives) are evaluated by their Taylor
+//! series, so the straight robot is exactly `(0, 0, l)` and the Jacobian is smooth through it.
+
+use core::f64::consts::{FRAC_PI_2, PI, TAU};
+
+use nalgebra::{Matrix3, Matrix3x2, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::error::CoreError;
+
+/// Below this bending angle (rad) the shape functions use their Taylor series; above it the
+/// closed forms, whose rounding error there is below 1e-13 relative.
+const SERIES_THRESHOLD: f64 = 0.1;
+
+/// Geometry of the robot (paper, "Mechanical structure"): one silicone backbone with six joint
+/// disks and four cables 90° apart, terminated on the last disk.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotGeometry {
+    /// Backbone length `l`, cm. The paper's robot: 30 cm.
+    pub length: f64,
+    /// Distance `r` from the disk centre to each cable's routing hole, cm. The paper does not give
+    /// it; 1.5 cm on its 2 cm-radius disks.
+    pub routing_radius: f64,
+    /// Number of joint disks along the backbone (the paper: 6, the last one carries the IMU).
+    pub disk_count: u32,
+    /// Radius of each joint disk, cm (the paper: 4 cm diameter).
+    pub disk_radius: f64,
+}
+
+impl Default for RobotGeometry {
+    fn default() -> Self {
+        Self {
+            length: 30.0,
+            routing_radius: 1.5,
+            disk_count: 6,
+            disk_radius: 2.0,
+        }
+    }
+}
+
+impl RobotGeometry {
+    /// Checks that every dimension is finite and physically possible.
+    ///
+    /// # Errors
+    /// [`CoreError::InvalidParameter`] naming the first offending field.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        positive("geometry.length", self.length)?;
+        positive("geometry.routing_radius", self.routing_radius)?;
+        positive("geometry.disk_radius", self.disk_radius)?;
+        if self.routing_radius > self.disk_radius {
+            return Err(CoreError::InvalidParameter {
+                name: "geometry.routing_radius",
+                value: self.routing_radius,
+                reason: "must not exceed the disk radius",
+            });
+        }
+        if self.disk_count < 2 {
+            return Err(CoreError::InvalidParameter {
+                name: "geometry.disk_count",
+                value: f64::from(self.disk_count),
+                reason: "a section needs at least a base and an end disk",
+            });
+        }
+        Ok(())
+    }
+
+    /// Spacing between consecutive disks, cm (the paper: 6 cm).
+    #[must_use]
+    pub fn disk_spacing(&self) -> f64 {
+        self.length / f64::from(self.disk_count - 1)
+    }
+}
+
+fn positive(name: &'static str, value: f64) -> Result<(), CoreError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(CoreError::InvalidParameter {
+            name,
+            value,
+            reason: "must be finite and positive",
+        })
+    }
+}
+
+/// A point of joint space.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct JointState {
+    /// Bending angle `θ`, rad, `θ ≥ 0` once [normalised](Self::normalized).
+    pub theta: f64,
+    /// Bending-plane angle `α`, rad (measured from the base `x` axis, about `z`).
+    pub alpha: f64,
+}
+
+impl JointState {
+    /// A joint state from `θ` and `α`, rad.
+    #[must_use]
+    pub const fn new(theta: f64, alpha: f64) -> Self {
+        Self { theta, alpha }
+    }
+
+    /// The same configuration with `θ ≥ 0` and `α` wrapped to `(−π, π]`: `(−θ, α)` bends the
+    /// same way as `(θ, α + π)`.
+    #[must_use]
+    pub fn normalized(self) -> Self {
+        if self.theta < 0.0 {
+            Self {
+                theta: -self.theta,
+                alpha: wrap_angle(self.alpha + PI),
+            }
+        } else {
+            Self {
+                theta: self.theta,
+                alpha: wrap_angle(self.alpha),
+            }
+        }
+    }
+}
+
+/// The PCC shape functions and their first two derivatives at one `θ`:
+/// `g(θ) = (1 − cos θ)/θ`, `h(θ) = sin θ/θ`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ShapeTerms {
+    /// `g(θ)`, dimensionless.
+    pub g: f64,
+    /// `h(θ)`, dimensionless.
+    pub h: f64,
+    /// `g′(θ) = (θ sin θ − 1 + cos θ)/θ²`, per rad.
+    pub dg: f64,
+    /// `h′(θ) = (θ cos θ − sin θ)/θ²`, per rad.
+    pub dh: f64,
+    /// `g″(θ)`, per rad².
+    pub ddg: f64,
+    /// `h″(θ)`, per rad².
+    pub ddh: f64,
+}
+
+impl ShapeTerms {
+    /// Evaluates the shape functions at `θ` (rad, any sign: `g` and its even derivatives are
+    /// odd in `θ`, `h` is even), by Taylor series below 0.1 rad and closed forms above.
+    #[must_use]
+    pub fn at(theta: f64) -> Self {
+        let t = theta;
+        if t.abs() < SERIES_THRESHOLD {
+            let t2 = t * t;
+            // Horner forms of the series, enough terms for full double precision at |θ| < 0.1.
+            let g = t
+                * (0.5
+                    - t2 * (1.0 / 24.0
+                        - t2 * (1.0 / 720.0 - t2 * (1.0 / 40_320.0 - t2 * (1.0 / 3_628_800.0)))));
+            let h = 1.0
+                - t2 * (1.0 / 6.0
+                    - t2 * (1.0 / 120.0 - t2 * (1.0 / 5_040.0 - t2 * (1.0 / 362_880.0))));
+            let dg = 0.5
+                - t2 * (1.0 / 8.0
+                    - t2 * (1.0 / 144.0 - t2 * (1.0 / 5_760.0 - t2 * (1.0 / 403_200.0))));
+            let dh =
+                -t * (1.0 / 3.0 - t2 * (1.0 / 30.0 - t2 * (1.0 / 840.0 - t2 * (1.0 / 45_360.0))));
+            let ddg = -t * (0.25 - t2 * (1.0 / 36.0 - t2 * (1.0 / 960.0 - t2 * (1.0 / 50_400.0))));
+            let ddh = -(1.0 / 3.0)
+                + t2 * (0.1 - t2 * (1.0 / 168.0 - t2 * (1.0 / 6_480.0 - t2 * (1.0 / 443_520.0))));
+            Self {
+                g,
+                h,
+                dg,
+                dh,
+                ddg,
+                ddh,
+            }
+        } else {
+            let s = libm::sin(t);
+            let c = libm::cos(t);
+            let half = libm::sin(0.5 * t);
+            // 1 − cos θ without cancellation.
+            let v = 2.0 * half * half;
+            let t2 = t * t;
+            let t3 = t2 * t;
+            let dg_num = t * s - v;
+            let dh_num = t * c - s;
+            Self {
+                g: v / t,
+                h: s / t,
+                dg: dg_num / t2,
+                dh: dh_num / t2,
+                ddg: c / t - 2.0 * dg_num / t3,
+                ddh: -s / t - 2.0 * dh_num / t3,
+            }
+        }
+    }
+}
+
+/// Length changes `Δl_i` of the four cables, cm (eq 2): `Δl_i = r·θ·cos α_i` with
+/// `α_i = α − (i−1)·π/2`. Positive is lengthening (the cable on the outside of the bend).
+#[must_use]
+pub fn cable_length_changes(geometry: &RobotGeometry, joint: JointState) -> [f64; 4] {
+    let rt = geometry.routing_radius * joint.theta;
+    let (s, c) = (libm::sin(joint.alpha), libm::cos(joint.alpha));
+    // cos(α − kπ/2) for k = 0..3 is c, s, −c, −s.
+    [rt * c, rt * s, -rt * c, -rt * s]
+}
+
+/// Joint state from the four cable length changes (eqs 3–4, read robustly): with
+/// `c = (Δl₁ − Δl₃)/2 = rθ cos α` and `s = (Δl₂ − Δl₄)/2 = rθ sin α`,
+/// `α = atan2(s, c)` and `θ = hypot(c, s)/r`.
+///
+/// The printed `α = arctan(Δl_{i+1}/Δl_i)` loses the quadrant and `θ = Δl_i/(r cos α)` divides
+/// by zero at `α = ±π/2`; using all four cables also averages out an antagonistic pair's common
+/// stretch. At `θ = 0`, `α` is undefined and returned as 0.
+#[must_use]
+pub fn joint_from_cable_lengths(geometry: &RobotGeometry, delta: [f64; 4]) -> JointState {
+    let c = 0.5 * (delta[0] - delta[2]);
+    let s = 0.5 * (delta[1] - delta[3]);
+    JointState {
+        theta: libm::hypot(c, s) / geometry.routing_radius,
+        alpha: libm::atan2(s, c),
+    }
+}
+
+/// Orientation of the end disk in the base frame (eq 5): `R = Rz(α)·Ry(θ)·Rz(−α)`.
+#[must_use]
+pub fn orientation(joint: JointState) -> Matrix3<f64> {
+    let (sa, ca) = (libm::sin(joint.alpha), libm::cos(joint.alpha));
+    let (st, ct) = (libm::sin(joint.theta), libm::cos(joint.theta));
+    Matrix3::new(
+        ca * ca * ct + sa * sa,
+        ca * sa * ct - ca * sa,
+        ca * st,
+        ca * sa * ct - ca * sa,
+        sa * sa * ct + ca * ca,
+        sa * st,
+        -ca * st,
+        -sa * st,
+        ct,
+    )
+}
+
+/// Tip position in the base frame, cm (eq 6, scaled by the length `l` that the printed equation
+/// omits): `(l·cos α·g(θ), l·sin α·g(θ), l·h(θ))`.
+#[must_use]
+pub fn tip_position(geometry: &RobotGeometry, joint: JointState) -> Vector3<f64> {
+    let shape = ShapeTerms::at(joint.theta);
+    let l = geometry.length;
+    let (sa, ca) = (libm::sin(joint.alpha), libm::cos(joint.alpha));
+    Vector3::new(l * ca * shape.g, l * sa * shape.g, l * shape.h)
+}
+
+/// Joint state from the end disk's orientation alone (eq 9 and the direction of its `z` axis
+/// `b`): `θ = atan2(hypot(b_x, b_y), b_z)`, which equals the printed `arccos(b_z)` for a unit `b`
+/// but keeps full precision near 0, and `α = atan2(b_y, b_x)`. This is what an IMU on the end
+/// disk gives.
+#[must_use]
+pub fn joint_from_orientation(rotation: &Matrix3<f64>) -> JointState {
+    let (bx, by, bz) = (rotation[(0, 2)], rotation[(1, 2)], rotation[(2, 2)]);
+    JointState {
+        theta: libm::atan2(libm::hypot(bx, by), bz),
+        alpha: libm::atan2(by, bx),
+    }
+}
+
+/// Joint state from a full pose (eqs 9–10): `θ` from the orientation as in
+/// [`joint_from_orientation`], `α = atan2(q_y, q_x)` from the position (the printed
+/// `arctan(q_y/q_x)` loses the quadrant).
+#[must_use]
+pub fn joint_from_pose(rotation: &Matrix3<f64>, position: &Vector3<f64>) -> JointState {
+    let theta = joint_from_orientation(rotation).theta;
+    JointState {
+        theta,
+        alpha: libm::atan2(position.y, position.x),
+    }
+}
+
+/// Inverse kinematics from a tip position alone, cm → rad.
+///
+/// With `ρ = hypot(x, y)`, eq 6 gives `ρ/z = (1 − cos θ)/sin θ = tan(θ/2)`, so
+/// `θ = 2·atan2(ρ, z)` (valid for `θ ∈ [0, 2π)`), and `α = atan2(y, x)`. A single section
+/// only reaches a surface of task space; for a point off it this returns the configuration with
+/// the same direction from the base, and [`reach_error`] says how far off the point was.
+#[must_use]
+pub fn inverse_kinematics(position: &Vector3<f64>) -> JointState {
+    let rho = libm::hypot(position.x, position.y);
+    JointState {
+        theta: 2.0 * libm::atan2(rho, position.z),
+        alpha: libm::atan2(position.y, position.x),
+    }
+}
+
+/// Distance, cm, from `position` to the tip position of [`inverse_kinematics`]`(position)`:
+/// zero (to rounding) for every reachable point.
+#[must_use]
+pub fn reach_error(geometry: &RobotGeometry, position: &Vector3<f64>) -> f64 {
+    (tip_position(geometry, inverse_kinematics(position)) - position).norm()
+}
+
+/// The analytic Jacobian `J(Θ) = ∂(x, y, z)/∂(θ, α)`, cm/rad (eq 12, re-derived; the printed
+/// entries are garbled):
+///
+/// `J = l·[[cos α·g′, −sin α·g], [sin α·g′, cos α·g], [h′, 0]]`.
+#[must_use]
+pub fn jacobian(geometry: &RobotGeometry, joint: JointState) -> Matrix3x2<f64> {
+    let shape = ShapeTerms::at(joint.theta);
+    let l = geometry.length;
+    let (sa, ca) = (libm::sin(joint.alpha), libm::cos(joint.alpha));
+    Matrix3x2::new(
+        l * ca * shape.dg,
+        -l * sa * shape.g,
+        l * sa * shape.dg,
+        l * ca * shape.g,
+        l * shape.dh,
+        0.0,
+    )
+}
+
+/// Derivatives of the Jacobian with respect to `θ` and `α` (cm/rad²), the ingredients of the
+/// error model's `E_t` (eq 14): `∂(J·Θ̇)/∂θ = (∂J/∂θ)·Θ̇`.
+#[must_use]
+pub fn jacobian_partials(
+    geometry: &RobotGeometry,
+    joint: JointState,
+) -> (Matrix3x2<f64>, Matrix3x2<f64>) {
+    let shape = ShapeTerms::at(joint.theta);
+    let l = geometry.length;
+    let (sa, ca) = (libm::sin(joint.alpha), libm::cos(joint.alpha));
+    let d_theta = Matrix3x2::new(
+        l * ca * shape.ddg,
+        -l * sa * shape.dg,
+        l * sa * shape.ddg,
+        l * ca * shape.dg,
+        l * shape.ddh,
+        0.0,
+    );
+    let d_alpha = Matrix3x2::new(
+        -l * sa * shape.dg,
+        -l * ca * shape.g,
+        l * ca * shape.dg,
+        -l * sa * shape.g,
+        0.0,
+        0.0,
+    );
+    (d_theta, d_alpha)
+}
+
+/// Cable speeds `d(Δl_i)/dt`, cm/s (eq 29, with `d = r`, `φ = α`, `Γ_i = (i−1)·π/2`):
+/// `r·(θ̇·cos(α − Γ_i) − θ·α̇·sin(α − Γ_i))`. `rates` is `(θ̇, α̇)` in rad/s.
+#[must_use]
+pub fn cable_speeds(geometry: &RobotGeometry, joint: JointState, rates: [f64; 2]) -> [f64; 4] {
+    let r = geometry.routing_radius;
+    let (s, c) = (libm::sin(joint.alpha), libm::cos(joint.alpha));
+    let [dtheta, dalpha] = rates;
+    let along = r * dtheta;
+    let across = r * joint.theta * dalpha;
+    // (cos, sin)(α − kπ/2) for k = 0..3: (c, s), (s, −c), (−c, −s), (−s, c).
+    [
+        along * c - across * s,
+        along * s + across * c,
+        -along * c + across * s,
+        -along * s - across * c,
+    ]
+}
+
+/// Wraps an angle to `(−π, π]`, rad.
+#[must_use]
+pub fn wrap_angle(angle: f64) -> f64 {
+    let wrapped = angle - TAU * libm::floor((angle + PI) / TAU);
+    // floor puts exact odd multiples of π at −π; the interval is half-open the other way.
+    if wrapped <= -PI {
+        wrapped + TAU
+    } else {
+        wrapped
+    }
+}
+
+/// The representative of `angle` (mod 2π) closest to `previous`, rad: the step of `α`
+/// unwrapping that keeps a sampled trajectory continuous.
+#[must_use]
+pub fn unwrap_angle(previous: f64, angle: f64) -> f64 {
+    previous + wrap_angle(angle - previous)
+}
+
+/// Unwraps a sequence of angles in place (rad), so that consecutive samples differ by at most π.
+pub fn unwrap_angles(angles: &mut [f64]) {
+    for k in 1..angles.len() {
+        angles[k] = unwrap_angle(angles[k - 1], angles[k]);
+    }
+}
+
+/// Angle of cable `i` (0-based) relative to the bending plane: `Γ_i = i·π/2` (eqs 2, 29).
+#[must_use]
+pub fn cable_angle(index: usize) -> f64 {
+    #[allow(clippy::cast_precision_loss)]
+    let k = index as f64;
+    k * FRAC_PI_2
+}
+
+#[cfg(test)]
+mod tests {
+    #[cfg(target_family = "wasm")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    use super::*;
+    use proptest::prelude::*;
+
+    const PAPER_THETA: f64 = 5.0 * PI / 6.0;
+    const PAPER_ALPHA: f64 = PI / 3.0;
+
+    #[test]
+    fn paper_check_value() {
+        // Paper, simulation 1: θ = 5π/6, α = π/3 gives (10.69, 18.52, 5.73) cm.
+        let p = tip_position(
+            &RobotGeometry::default(),
+            JointState::new(PAPER_THETA, PAPER_ALPHA),
+        );
+        assert!((p.x - 10.69).abs() < 0.01, "x = {}", p.x);
+        assert!((p.y - 18.52).abs() < 0.01, "y = {}", p.y);
+        assert!((p.z - 5.73).abs() < 0.01, "z = {}", p.z);
+    }
+
+    #[test]
+    fn straight_robot_is_on_the_axis() {
+        let g = RobotGeometry::default();
+        for alpha in [-3.0, -1.0, 0.0, 0.5, 2.0, PI] {
+            let p = tip_position(&g, JointState::new(0.0, alpha));
+            assert_eq!(p, Vector3::new(0.0, 0.0, g.length));
+        }
+        let j = inverse_kinematics(&Vector3::new(0.0, 0.0, 30.0));
+        assert_eq!(j.theta, 0.0);
+    }
+
+    #[test]
+    fn series_and_closed_forms_agree_at_the_switch() {
+        let below = ShapeTerms::at(SERIES_THRESHOLD * (1.0 - 1e-12));
+        let above = ShapeTerms::at(SERIES_THRESHOLD);
+        for (a, b) in [
+            (below.g, above.g),
+            (below.h, above.h),
+            (below.dg, above.dg),
+            (below.dh, above.dh),
+            (below.ddg, above.ddg),
+            (below.ddh, above.ddh),
+        ] {
+            assert!((a - b).abs() < 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn orientation_is_a_rotation_whose_z_axis_gives_the_joint_state() {
+        let j = JointState::new(PAPER_THETA, PAPER_ALPHA);
+        let r = orientation(j);
+        assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-14);
+        assert!((r.determinant() - 1.0).abs() < 1e-14);
+        let back = joint_from_orientation(&r);
+        assert!((back.theta - j.theta).abs() < 1e-12 && (back.alpha - j.alpha).abs() < 1e-12);
+        let pose = joint_from_pose(&r, &tip_position(&RobotGeometry::default(), j));
+        assert!((pose.alpha - j.alpha).abs() < 1e-12);
+    }
+
+    #[test]
+    fn end_disk_z_axis_is_the_backbone_tangent() {
+        // Growing the arc at constant curvature moves the tip along the end disk's z axis.
+        let g = RobotGeometry::default();
+        let j = JointState::new(1.1, -2.3);
+        let step = 1e-6;
+        let grown = |dl: f64| {
+            let l = g.length + dl;
+            tip_position(
+                &RobotGeometry { length: l, ..g },
+                JointState::new(j.theta * l / g.length, j.alpha),
+            )
+        };
+        let tangent = (grown(step) - grown(-step)) / (2.0 * step);
+        let b = orientation(j).column(2).into_owned();
+        assert!((tangent - b).norm() < 1e-8, "{tangent} vs {b}");
+    }
+
+    #[test]
+    fn wrap_and_unwrap() {
+        assert_eq!(wrap_angle(PI), PI);
+        assert_eq!(wrap_angle(-PI), PI);
+        assert!((wrap_angle(3.0 * PI) - PI).abs() < 1e-15);
+        assert!((wrap_angle(0.5 + 4.0 * TAU) - 0.5).abs() < 1e-12);
+        let mut a: Vec<f64> = (0..200).map(|k| wrap_angle(0.1 * f64::from(k))).collect();
+        unwrap_angles(&mut a);
+        for (k, v) in a.iter().enumerate() {
+            #[allow(clippy::cast_precision_loss)]
+            let expect = 0.1 * k as f64;
+            assert!((v - expect).abs() < 1e-9, "{k}: {v}");
+        }
+    }
+
+    #[test]
+    fn negative_theta_normalises_to_the_same_shape() {
+        let g = RobotGeometry::default();
+        let j = JointState::new(-0.7, 0.4);
+        let n = j.normalized();
+        assert!(n.theta > 0.0);
+        assert!((tip_position(&g, j) - tip_position(&g, n)).norm() < 1e-13);
+    }
+
+    #[test]
+    fn jacobian_matches_central_differences_down_to_tiny_bends() {
+        let g = RobotGeometry::default();
+        for &theta in &[
+            1e-7,
+            1e-5,
+            1e-3,
+            0.05,
+            0.0999,
+            0.1,
+            0.5,
+            1.5,
+            PAPER_THETA,
+            2.9,
+        ] {
+            for &alpha in &[-2.9, -1.0, 0.0, 0.7, 3.1] {
+                let j = JointState::new(theta, alpha);
+                let jac = jacobian(&g, j);
+                let step = 1e-6;
+                let dt = (tip_position(&g, JointState::new(theta + step, alpha))
+                    - tip_position(&g, JointState::new(theta - step, alpha)))
+                    / (2.0 * step);
+                let da = (tip_position(&g, JointState::new(theta, alpha + step))
+                    - tip_position(&g, JointState::new(theta, alpha - step)))
+                    / (2.0 * step);
+                for row in 0..3 {
+                    let tol_t = 1e-7 * (1.0 + dt[row].abs());
+                    assert!(
+                        (jac[(row, 0)] - dt[row]).abs() < tol_t,
+                        "θ={theta} α={alpha} ∂/∂θ"
+                    );
+                    // ∂/∂α scales with θ: compare relative to its own size.
+                    let tol_a = 1e-7 * (da.norm() + 1e-12);
+                    assert!(
+                        (jac[(row, 1)] - da[row]).abs() < tol_a,
+                        "θ={theta} α={alpha} ∂/∂α"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn jacobian_partials_match_central_differences() {
+        let g = RobotGeometry::default();
+        for &theta in &[1e-7, 1e-3, 0.09, 0.11, 1.0, 2.5] {
+            for &alpha in &[-2.0, 0.3, 2.8] {
+                let j = JointState::new(theta, alpha);
+                let (d_theta, d_alpha) = jacobian_partials(&g, j);
+                let step = 1e-6;
+                let nt = (jacobian(&g, JointState::new(theta + step, alpha))
+                    - jacobian(&g, JointState::new(theta - step, alpha)))
+                    / (2.0 * step);
+                let na = (jacobian(&g, JointState::new(theta, alpha + step))
+                    - jacobian(&g, JointState::new(theta, alpha - step)))
+                    / (2.0 * step);
+                assert!(
+                    (d_theta - nt).norm() < 1e-6 * (1.0 + nt.norm()),
+                    "θ={theta}"
+                );
+                assert!(
+                    (d_alpha - na).norm() < 1e-6 * (1.0 + na.norm()),
+                    "θ={theta}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn cable_speeds_are_the_time_derivative_of_cable_lengths() {
+        let g = RobotGeometry::default();
+        let j = JointState::new(0.8, -1.2);
+        let rates = [0.7, -1.9];
+        let step = 1e-6;
+        let ahead = cable_length_changes(
+            &g,
+            JointState::new(j.theta + step * rates[0], j.alpha + step * rates[1]),
+        );
+        let behind = cable_length_changes(
+            &g,
+            JointState::new(j.theta - step * rates[0], j.alpha - step * rates[1]),
+        );
+        let speeds = cable_speeds(&g, j, rates);
+        for i in 0..4 {
+            let numeric = (ahead[i] - behind[i]) / (2.0 * step);
+            assert!((speeds[i] - numeric).abs() < 1e-7, "cable {i}");
+            // Eq 29 written with Γ_i.
+            let gamma = cable_angle(i);
+            let eq29 = g.routing_radius
+                * (rates[0] * libm::cos(j.alpha - gamma)
+                    - j.theta * rates[1] * libm::sin(j.alpha - gamma));
+            assert!((speeds[i] - eq29).abs() < 1e-12, "cable {i} vs eq 29");
+        }
+    }
+
+    #[test]
+    fn opposite_cables_cancel() {
+        let d = cable_length_changes(&RobotGeometry::default(), JointState::new(1.3, 0.4));
+        assert!((d[0] + d[2]).abs() < 1e-15 && (d[1] + d[3]).abs() < 1e-15);
+    }
+
+    #[test]
+    fn geometry_validation_names_the_field() {
+        let bad = RobotGeometry {
+            length: -1.0,
+            ..RobotGeometry::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(CoreError::InvalidParameter {
+                name: "geometry.length",
+                ..
+            })
+        ));
+        let nan = RobotGeometry {
+            routing_radius: f64::NAN,
+            ..RobotGeometry::default()
+        };
+        assert!(nan.validate().is_err());
+        assert!(RobotGeometry::default().validate().is_ok());
+        assert!((RobotGeometry::default().disk_spacing() - 6.0).abs() < 1e-15);
+    }
+
+    fn joint_strategy() -> impl Strategy<Value = JointState> {
+        // θ ∈ [1e-6, 5π/6 + 0.3], α ∈ (−π, π].
+        (1e-6..=(PAPER_THETA + 0.3), -PI..=PI).prop_map(|(theta, alpha): (f64, f64)| {
+            JointState::new(theta, if alpha == -PI { PI } else { alpha })
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        #[test]
+        fn fk_then_ik_is_identity(j in joint_strategy()) {
+            let g = RobotGeometry::default();
+            let p = tip_position(&g, j);
+            let back = inverse_kinematics(&p);
+            prop_assert!((back.theta - j.theta).abs() < 1e-9, "θ {} → {}", j.theta, back.theta);
+            prop_assert!(wrap_angle(back.alpha - j.alpha).abs() < 1e-9,
+                "α {} → {}", j.alpha, back.alpha);
+            prop_assert!((tip_position(&g, back) - p).norm() < 1e-9);
+            prop_assert!(reach_error(&g, &p) < 1e-9);
+        }
+
+        #[test]
+        fn cable_lengths_round_trip(j in joint_strategy(), r in 0.3f64..2.0) {
+            let g = RobotGeometry { routing_radius: r, ..RobotGeometry::default() };
+            let back = joint_from_cable_lengths(&g, cable_length_changes(&g, j));
+            prop_assert!((back.theta - j.theta).abs() < 1e-12 * (1.0 + j.theta));
+            prop_assert!(wrap_angle(back.alpha - j.alpha).abs() < 1e-9);
+            let again = cable_length_changes(&g, back);
+            let orig = cable_length_changes(&g, j);
+            for i in 0..4 {
+                prop_assert!((again[i] - orig[i]).abs() < 1e-13);
+            }
+        }
+
+        #[test]
+        fn tip_stays_within_reach(j in joint_strategy()) {
+            // An inextensible backbone: the chord never exceeds its length.
+            let g = RobotGeometry::default();
+            prop_assert!(tip_position(&g, j).norm() <= g.length * (1.0 + 1e-14));
+        }
+    }
+}

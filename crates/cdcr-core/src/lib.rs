@@ -1,0 +1,44 @@
+//! # cdcr-core
+//!
+//! The pure numerical core of cdcr: kinematics of a single-section cable-driven continuum robot
+//! (CDCR) under the piecewise-constant-curvature (PCC) assumption, the linear error model and its
+//! prediction, the MPC cost and constraints, and three solvers for the rolling optimisation
+//! (an exact QP solver, PSO and QPSO), after Chen, Qin and Li, *QPSO-MPC based tracking algorithm
+//! for cable-driven continuum robots*, Front. Neurorobot. 16:1014163 (2022).
+//!
+//! The pipeline follows the paper's block diagram, one module per block:
+//!
+//! [`kinematics`] (eqs 1–10, 12, 29) → [`trajectory`] (eqs 30–33) → [`model`] (eqs 11–19) →
+//! [`cost`] (eqs 20–25) → [`solver`] (exact QP; PSO; QPSO, eqs 26–28) → [`controller`] →
+//! [`plant`] (the simulated robot).
+//!
+//! ## Conventions
+//!
+//! - Units: centimetres for lengths and positions, radians for angles, seconds for time.
+//! - Joint space `Θ = (θ, α)`: bending angle `θ ≥ 0`, bending-plane angle `α ∈ (−π, π]` when
+//!   wrapped (trajectories carry it unwrapped, see [`kinematics::unwrap_angle`]).
+//! - Frames: the base frame has `z` along the straight backbone; the straight robot's tip is at
+//!   `(0, 0, l)`. Cable `i = 1..4` sits at angle `α_i = α − (i−1)·π/2` (eq 2).
+//! - State `s = [x, y, z, θ, α]` (cm, cm, cm, rad, rad), control `h = [θ̇, α̇]` (rad/s).
+//! - Errors are `s̃ = s − s_d` and `w̃ = h − h_d` (the paper writes `s_d − s`; one sign is used
+//!   everywhere, this one).
+//!
+//! ## Determinism
+//!
+//! The core has no I/O, no clock, no threads; randomness comes in as an explicit seed. Every
+//! transcendental function goes through [`libm`] and no code uses `mul_add`, so the same inputs
+//! and seed give the same bits natively and in WebAssembly. The crate's `clippy.toml` forbids the
+//! `std` versions.
+
+pub mod controller;
+pub mod cost;
+pub mod error;
+pub mod kinematics;
+pub mod model;
+pub mod plant;
+pub mod solver;
+pub mod trajectory;
+
+pub use controller::{Controller, ControllerConfig, ControllerStep};
+pub use error::CoreError;
+pub use kinematics::{JointState, RobotGeometry};

@@ -1,0 +1,362 @@
+//! The exact solver of the step's QP (the paper's conventional MPC), by the Clarabel
+//! interior-point solver.
+//!
+//! Variables `z = [ΔW; ε]`; Clarabel minimises `½·zᵀ·P·z + qᵀ·z` subject to `A·z + s = b`,
+//! `s ≥ 0`, so `P = 2·diag(H, ρ)`, `q = [L; 0]`, and every constraint is a row `a·z ≤ b`:
+//! the box on `ΔW`, `ε ≥ 0`, the finite sides of the hard rows, and the finite sides of the soft
+//! rows widened by `ε`. Nothing is dropped. The sparsity pattern depends only on the horizon and
+//! on which bounds are finite, so one Clarabel instance is kept and only its data is rewritten
+//! from step to step (no new symbolic factorisation); equilibration is off so that the result of a
+//! solve does not depend on the problems solved before it.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::cost::{QpProblem, check_range};
+use crate::error::CoreError;
+
+use super::{Solution, Solver};
+
+/// Settings of [`QpSolver`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QpSettings {
+    /// Absolute tolerance of the duality gap and residuals (Clarabel's `tol_gap_abs` etc.).
+    pub tolerance: f64,
+    /// Most interior-point iterations.
+    pub max_iterations: u32,
+    /// Refine each KKT solve iteratively. These systems are small and regularised, and the
+    /// refinement roughly doubles the cost of an iteration for a change in the optimum far below
+    /// the tolerance, so it is off by default.
+    pub iterative_refinement: bool,
+}
+
+impl Default for QpSettings {
+    fn default() -> Self {
+        Self {
+            tolerance: 1e-8,
+            max_iterations: 100,
+            iterative_refinement: false,
+        }
+    }
+}
+
+impl QpSettings {
+    /// Checks `1e-14 ≤ tolerance ≤ 1e-2` and `1 ≤ max_iterations ≤ 1000`.
+    ///
+    /// # Errors
+    /// [`CoreError::InvalidParameter`] naming the setting.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        check_range("qp.tolerance", self.tolerance, 1e-14, 1e-2)?;
+        check_range(
+            "qp.max_iterations",
+            f64::from(self.max_iterations),
+            1.0,
+            1000.0,
+        )
+    }
+
+    fn clarabel(&self) -> DefaultSettings<f64> {
+        let mut s = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .presolve_enable(false)
+            .equilibrate_enable(false)
+            .input_sparse_dropzeros(false)
+            .max_iter(self.max_iterations)
+            .build()
+            .unwrap_or_default();
+        s.tol_gap_abs = self.tolerance;
+        s.tol_gap_rel = self.tolerance;
+        s.tol_feas = self.tolerance;
+        s.verbose = false;
+        s.presolve_enable = false;
+        s.equilibrate_enable = false;
+        s.iterative_refinement_enable = self.iterative_refinement;
+        s
+    }
+}
+
+/// The problem in Clarabel's form, rebuilt each step into reused buffers.
+#[derive(Clone, Debug, Default)]
+struct ConicForm {
+    /// `A` in compressed columns, and `b`.
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+    nzval: Vec<f64>,
+    b: Vec<f64>,
+    /// `P` (upper triangle) in compressed columns, and `q`.
+    p_colptr: Vec<usize>,
+    p_rowval: Vec<usize>,
+    p_nzval: Vec<f64>,
+    q: Vec<f64>,
+}
+
+/// One row `a·z ≤ b` with its coefficients over `ΔW` and over `ε`.
+struct Row<'a> {
+    coefficients: RowCoefficients<'a>,
+    sign: f64,
+    slack: f64,
+    bound: f64,
+}
+
+enum RowCoefficients<'a> {
+    Unit(usize),
+    Dense(&'a [f64]),
+    None,
+}
+
+impl ConicForm {
+    fn build(&mut self, problem: &QpProblem) {
+        let n = problem.dim;
+        let mut rows: Vec<Row<'_>> =
+            Vec::with_capacity(2 * n + 1 + 2 * (problem.hard.len() + problem.soft.len()));
+        for i in 0..n {
+            rows.push(Row {
+                coefficients: RowCoefficients::Unit(i),
+                sign: 1.0,
+                slack: 0.0,
+                bound: problem.upper[i],
+            });
+            rows.push(Row {
+                coefficients: RowCoefficients::Unit(i),
+                sign: -1.0,
+                slack: 0.0,
+                bound: -problem.lower[i],
+            });
+        }
+        rows.push(Row {
+            coefficients: RowCoefficients::None,
+            sign: 1.0,
+            slack: -1.0,
+            bound: 0.0,
+        });
+        for (set, slack) in [(&problem.hard, 0.0), (&problem.soft, -1.0)] {
+            for r in 0..set.len() {
+                let a = &set.coefficients[r * n..(r + 1) * n];
+                if set.upper[r].is_finite() {
+                    rows.push(Row {
+                        coefficients: RowCoefficients::Dense(a),
+                        sign: 1.0,
+                        slack,
+                        bound: set.upper[r],
+                    });
+                }
+                if set.lower[r].is_finite() {
+                    rows.push(Row {
+                        coefficients: RowCoefficients::Dense(a),
+                        sign: -1.0,
+                        slack,
+                        bound: -set.lower[r],
+                    });
+                }
+            }
+        }
+
+        // A by columns: column c < n holds every row's non-zero coefficient of ΔW_c; column n
+        // holds ε's. Exact zeros are structural here (the predicted θ does not depend on α̇'s
+        // increments), so leaving them out keeps the pattern fixed from step to step while the
+        // KKT system stays as sparse as the model is; if the pattern does change, the solver is
+        // rebuilt.
+        self.colptr.clear();
+        self.rowval.clear();
+        self.nzval.clear();
+        self.colptr.push(0);
+        for c in 0..n {
+            for (r, row) in rows.iter().enumerate() {
+                let value = match row.coefficients {
+                    RowCoefficients::Unit(i) if i == c => Some(1.0),
+                    RowCoefficients::Dense(a) if a[c] != 0.0 => Some(a[c]),
+                    _ => None,
+                };
+                if let Some(v) = value {
+                    self.rowval.push(r);
+                    self.nzval.push(row.sign * v);
+                }
+            }
+            self.colptr.push(self.rowval.len());
+        }
+        for (r, row) in rows.iter().enumerate() {
+            if row.slack != 0.0 {
+                self.rowval.push(r);
+                self.nzval.push(row.slack);
+            }
+        }
+        self.colptr.push(self.rowval.len());
+        self.b.clear();
+        self.b.extend(rows.iter().map(|row| row.bound));
+
+        // P = 2·diag(H, ρ), upper triangle, dense in the ΔW block.
+        self.p_colptr.clear();
+        self.p_rowval.clear();
+        self.p_nzval.clear();
+        self.p_colptr.push(0);
+        for c in 0..n {
+            for r in 0..=c {
+                self.p_rowval.push(r);
+                self.p_nzval
+                    .push(problem.hessian[r * n + c] + problem.hessian[c * n + r]);
+            }
+            self.p_colptr.push(self.p_rowval.len());
+        }
+        self.p_rowval.push(n);
+        self.p_nzval.push(2.0 * problem.slack_weight);
+        self.p_colptr.push(self.p_rowval.len());
+        self.q.clear();
+        self.q.extend_from_slice(&problem.linear);
+        self.q.push(0.0);
+    }
+
+    fn a(&self) -> CscMatrix<f64> {
+        CscMatrix::new(
+            self.b.len(),
+            self.q.len(),
+            self.colptr.clone(),
+            self.rowval.clone(),
+            self.nzval.clone(),
+        )
+    }
+
+    fn p(&self) -> CscMatrix<f64> {
+        let n = self.q.len();
+        CscMatrix::new(
+            n,
+            n,
+            self.p_colptr.clone(),
+            self.p_rowval.clone(),
+            self.p_nzval.clone(),
+        )
+    }
+}
+
+/// The exact QP solver.
+pub struct QpSolver {
+    settings: QpSettings,
+    form: ConicForm,
+    /// The Clarabel instance and the pattern (`A`'s and `P`'s columns and rows) it was built for.
+    cached: Option<Cached>,
+}
+
+/// A Clarabel instance and the sparsity pattern (`A`'s column pointers and row indices, row
+/// count) it was built for.
+struct Cached {
+    solver: DefaultSolver<f64>,
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+    rows: usize,
+}
+
+impl core::fmt::Debug for QpSolver {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("QpSolver")
+            .field("settings", &self.settings)
+            .finish_non_exhaustive()
+    }
+}
+
+impl QpSolver {
+    /// A solver with `settings`.
+    #[must_use]
+    pub fn new(settings: QpSettings) -> Self {
+        Self {
+            settings,
+            form: ConicForm::default(),
+            cached: None,
+        }
+    }
+
+    fn solver_for_current_form(&mut self) -> Result<&mut DefaultSolver<f64>, CoreError> {
+        let form = &self.form;
+        if let Some(cached) = self.cached.as_mut()
+            && cached.colptr == form.colptr
+            && cached.rowval == form.rowval
+            && cached.rows == form.b.len()
+        {
+            let solver = &mut cached.solver;
+            let updated = solver
+                .update_P(&form.p_nzval)
+                .and_then(|()| solver.update_q(&form.q))
+                .and_then(|()| solver.update_A(&form.nzval))
+                .and_then(|()| solver.update_b(&form.b));
+            if updated.is_ok() {
+                return self
+                    .cached
+                    .as_mut()
+                    .map(|c| &mut c.solver)
+                    .ok_or_else(not_solved);
+            }
+        }
+        let cones = [SupportedConeT::NonnegativeConeT(form.b.len())];
+        let solver = DefaultSolver::new(
+            &form.p(),
+            &form.q,
+            &form.a(),
+            &form.b,
+            &cones,
+            self.settings.clarabel(),
+        )
+        .map_err(|e| CoreError::QpNotSolved {
+            status: e.to_string(),
+            iterations: 0,
+        })?;
+        self.cached = Some(Cached {
+            solver,
+            colptr: form.colptr.clone(),
+            rowval: form.rowval.clone(),
+            rows: form.b.len(),
+        });
+        self.cached
+            .as_mut()
+            .map(|c| &mut c.solver)
+            .ok_or_else(not_solved)
+    }
+}
+
+fn not_solved() -> CoreError {
+    CoreError::QpNotSolved {
+        status: "no solver instance".into(),
+        iterations: 0,
+    }
+}
+
+impl Solver for QpSolver {
+    fn name(&self) -> &'static str {
+        "qp"
+    }
+
+    fn solve(
+        &mut self,
+        problem: &QpProblem,
+        _warm_start: Option<&[f64]>,
+    ) -> Result<Solution, CoreError> {
+        problem.validate()?;
+        self.form.build(problem);
+        let solver = self.solver_for_current_form()?;
+        solver.solve();
+        let result = &solver.solution;
+        if !matches!(
+            result.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        ) {
+            return Err(CoreError::QpNotSolved {
+                status: format!("{:?}", result.status),
+                iterations: result.iterations,
+            });
+        }
+        let n = problem.dim;
+        // Interior points sit a hair inside the box; snap onto it.
+        let increments: Vec<f64> = (0..n)
+            .map(|i| result.x[i].clamp(problem.lower[i], problem.upper[i]))
+            .collect();
+        let slack = problem.minimal_slack(&increments);
+        Ok(Solution {
+            cost: problem.cost(&increments),
+            increments,
+            slack,
+            iterations: result.iterations,
+            evaluations: result.iterations,
+        })
+    }
+}

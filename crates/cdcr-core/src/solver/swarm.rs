@@ -1,0 +1,517 @@
+//! What PSO and QPSO share: their budget, the objective they minimise and the particles'
+//! storage.
+//!
+//! The objective of a decision `x = ΔW` inside the box is
+//! `xᵀ·H·x + L·x + c + ρ·ε(x)² + μ·Σ max(0, hard-row violation)²`, where `ε(x)` is the smallest
+//! slack satisfying the soft rows. Before a solve, rows that no point of the box can violate are
+//! set aside (an exact test by interval arithmetic), so a step whose predicted `θ` stays well
+//! inside its bounds costs no more to evaluate than an unconstrained one.
+//!
+//! Particles are stored coordinate by coordinate (`x[d·N + i]` is coordinate `d` of particle
+//! `i`) and every update runs as a loop over the particles of one coordinate: a generation is
+//! then a handful of long, branch-free loops that the compiler vectorises, with the same bits as
+//! their scalar form.
+
+use serde::{Deserialize, Serialize};
+
+use crate::cost::{LinearRows, QpProblem, check_range};
+use crate::error::CoreError;
+
+use super::Solution;
+use super::rng::SwarmRng;
+
+/// Most particles or iterations a swarm accepts (a guard against freezing a browser tab).
+pub const MAX_SWARM_SIZE: usize = 10_000;
+
+/// The budget of a swarm (Table 1: `N = 50` particles, 50 iterations).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SwarmSettings {
+    /// Number of particles `N`.
+    pub particles: usize,
+    /// Number of generations after the initial one.
+    pub iterations: usize,
+    /// Start one particle at the previous step's `ΔW` (clamped to the new box). Off by default,
+    /// as in the paper.
+    pub warm_start: bool,
+    /// Weight `μ` of the squared violation of the hard rows (control bounds beyond the first
+    /// step), per (rad/s)².
+    pub penalty: f64,
+}
+
+impl Default for SwarmSettings {
+    fn default() -> Self {
+        Self {
+            particles: 50,
+            iterations: 50,
+            warm_start: false,
+            penalty: 1e6,
+        }
+    }
+}
+
+impl SwarmSettings {
+    /// Checks `1 ≤ N ≤ 10000`, `1 ≤ iterations ≤ 10000`, `N·iterations ≤ 10⁶` and `μ > 0`.
+    ///
+    /// # Errors
+    /// [`CoreError::InvalidParameter`] naming the setting.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        #[allow(clippy::cast_precision_loss)]
+        let (n, it) = (self.particles as f64, self.iterations as f64);
+        #[allow(clippy::cast_precision_loss)]
+        let max = MAX_SWARM_SIZE as f64;
+        check_range("swarm.particles", n, 1.0, max)?;
+        check_range("swarm.iterations", it, 1.0, max)?;
+        if n * it > 1e6 {
+            return Err(CoreError::InvalidParameter {
+                name: "swarm.particles",
+                value: n,
+                reason: "particles × iterations must not exceed 1e6 per step",
+            });
+        }
+        check_range("swarm.penalty", self.penalty, 1e-9, 1e15)
+    }
+}
+
+/// What a swarm minimises: a cost over a box, evaluated for a whole swarm at once.
+pub trait SwarmObjective {
+    /// Dimension of the search space.
+    fn dim(&self) -> usize;
+    /// Lower corner of the box.
+    fn lower(&self) -> &[f64];
+    /// Upper corner of the box.
+    fn upper(&self) -> &[f64];
+    /// `cost[i]` of the particle whose coordinates are `x[d·N + i]`, `N = cost.len()`.
+    fn evaluate(&mut self, x: &[f64], cost: &mut [f64]);
+}
+
+/// The best point a swarm found and its cost under the swarm's objective.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SwarmResult {
+    /// The global best position.
+    pub position: Vec<f64>,
+    /// Its objective value.
+    pub cost: f64,
+    /// Generations run.
+    pub iterations: usize,
+    /// Objective evaluations (particles × (generations + 1)).
+    pub evaluations: usize,
+}
+
+/// `x` clamped to `[lo, hi]` by two comparisons, which compile to one `max` and one `min`
+/// instruction: the same as `f64::clamp` for the finite values particles hold, without its NaN
+/// handling and ordering assertion.
+#[inline(always)]
+pub(crate) fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
+    let x = if x < lo { lo } else { x };
+    if x > hi { hi } else { x }
+}
+
+/// Linear rows `|a·x − mid| ≤ half`, every one two-sided and finite.
+#[derive(Clone, Debug, Default)]
+struct RowBlock {
+    /// `a_r`, row-major.
+    coefficients: Vec<f64>,
+    mid: Vec<f64>,
+    half: Vec<f64>,
+}
+
+impl RowBlock {
+    fn len(&self) -> usize {
+        self.mid.len()
+    }
+
+    /// Keeps the rows of `rows` that some point of the box `[lower, upper]` violates. A
+    /// one-sided row gets a far side one below its least value on the box, which no point of the
+    /// box reaches.
+    fn prepare(&mut self, rows: &LinearRows, lower: &[f64], upper: &[f64]) {
+        let n = lower.len();
+        self.coefficients.clear();
+        self.mid.clear();
+        self.half.clear();
+        for r in 0..rows.len() {
+            let a = &rows.coefficients[r * n..(r + 1) * n];
+            let (mut lo, mut hi) = (0.0, 0.0);
+            for i in 0..n {
+                let (p, q) = (a[i] * lower[i], a[i] * upper[i]);
+                lo += p.min(q);
+                hi += p.max(q);
+            }
+            if lo < rows.lower[r] || hi > rows.upper[r] {
+                let below = if rows.lower[r].is_finite() {
+                    rows.lower[r]
+                } else {
+                    lo - 1.0
+                };
+                let above = if rows.upper[r].is_finite() {
+                    rows.upper[r]
+                } else {
+                    hi + 1.0
+                };
+                self.coefficients.extend_from_slice(a);
+                self.mid.push(0.5 * (below + above));
+                self.half.push(0.5 * (above - below));
+            }
+        }
+    }
+}
+
+/// The objective of one solve, with the rows that can matter inside the box.
+#[derive(Clone, Debug, Default)]
+pub struct Objective {
+    dim: usize,
+    hessian: Vec<f64>,
+    linear: Vec<f64>,
+    constant: f64,
+    slack_weight: f64,
+    penalty: f64,
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+    soft: RowBlock,
+    hard: RowBlock,
+    /// Per-particle scratch: a row's value, then the worst violation.
+    row_value: Vec<f64>,
+    worst: Vec<f64>,
+}
+
+impl Objective {
+    /// Copies `problem` in, keeping only the rows some point of the box can violate.
+    pub fn prepare(&mut self, problem: &QpProblem, penalty: f64) {
+        self.dim = problem.dim;
+        self.hessian.clone_from(&problem.hessian);
+        self.linear.clone_from(&problem.linear);
+        self.constant = problem.constant;
+        self.slack_weight = problem.slack_weight;
+        self.penalty = penalty;
+        self.lower.clone_from(&problem.lower);
+        self.upper.clone_from(&problem.upper);
+        self.soft
+            .prepare(&problem.soft, &problem.lower, &problem.upper);
+        self.hard
+            .prepare(&problem.hard, &problem.lower, &problem.upper);
+    }
+
+    /// Rows kept (soft, hard).
+    #[must_use]
+    pub fn active_rows(&self) -> (usize, usize) {
+        (self.soft.len(), self.hard.len())
+    }
+}
+
+impl SwarmObjective for Objective {
+    fn dim(&self) -> usize {
+        self.dim
+    }
+
+    fn lower(&self) -> &[f64] {
+        &self.lower
+    }
+
+    fn upper(&self) -> &[f64] {
+        &self.upper
+    }
+
+    fn evaluate(&mut self, x: &[f64], cost: &mut [f64]) {
+        let (n, count) = (self.dim, cost.len());
+        let x = &x[..n * count];
+        cost.fill(self.constant);
+        // xᵀ·H·x + L·x, as Σ_j x_j·(L_j + Σ_k H_jk·x_k).
+        self.row_value.resize(count, 0.0);
+        for j in 0..n {
+            self.row_value.fill(self.linear[j]);
+            for k in 0..n {
+                let h = self.hessian[j * n + k];
+                for (acc, &xk) in self
+                    .row_value
+                    .iter_mut()
+                    .zip(&x[k * count..(k + 1) * count])
+                {
+                    *acc += h * xk;
+                }
+            }
+            for ((c, &acc), &xj) in cost
+                .iter_mut()
+                .zip(&self.row_value)
+                .zip(&x[j * count..(j + 1) * count])
+            {
+                *c += xj * acc;
+            }
+        }
+        // ρ·ε², ε the worst soft-row violation (0 if none).
+        if self.soft.len() > 0 {
+            self.worst.clear();
+            self.worst.resize(count, 0.0);
+            for r in 0..self.soft.len() {
+                row_values(&self.soft, r, n, x, &mut self.row_value);
+                let (mid, half) = (self.soft.mid[r], self.soft.half[r]);
+                for (w, &v) in self.worst.iter_mut().zip(&self.row_value) {
+                    let violation = (v - mid).abs() - half;
+                    *w = if violation > *w { violation } else { *w };
+                }
+            }
+            for (c, &w) in cost.iter_mut().zip(&self.worst) {
+                *c += self.slack_weight * w * w;
+            }
+        }
+        // μ·Σ violation² of the hard rows.
+        if self.hard.len() > 0 {
+            for r in 0..self.hard.len() {
+                row_values(&self.hard, r, n, x, &mut self.row_value);
+                let (mid, half) = (self.hard.mid[r], self.hard.half[r]);
+                for (c, &v) in cost.iter_mut().zip(&self.row_value) {
+                    let violation = (v - mid).abs() - half;
+                    let violation = if violation > 0.0 { violation } else { 0.0 };
+                    *c += self.penalty * violation * violation;
+                }
+            }
+        }
+    }
+}
+
+/// `out[i] = a_r·x_i` for every particle.
+fn row_values(rows: &RowBlock, r: usize, n: usize, x: &[f64], out: &mut [f64]) {
+    let count = out.len();
+    out.fill(0.0);
+    for d in 0..n {
+        let a = rows.coefficients[r * n + d];
+        for (o, &xd) in out.iter_mut().zip(&x[d * count..(d + 1) * count]) {
+            *o += a * xd;
+        }
+    }
+}
+
+/// The particles of a swarm, coordinate by coordinate (`position[d·N + i]`), reused between
+/// solves.
+#[derive(Clone, Debug, Default)]
+pub struct Particles {
+    /// Number of particles `N`.
+    pub count: usize,
+    /// Current positions.
+    pub position: Vec<f64>,
+    /// Costs of the current positions.
+    pub cost: Vec<f64>,
+    /// Personal best positions `P_i`.
+    pub best: Vec<f64>,
+    /// Costs of the personal bests.
+    pub best_cost: Vec<f64>,
+    /// Index of the particle holding the global best `P_g`.
+    pub leader: usize,
+    /// Scratch: which particles improved in the last generation, as bit masks.
+    improved: Vec<u64>,
+}
+
+impl Particles {
+    /// Scatters `count` particles uniformly over the box (particle by particle, coordinate by
+    /// coordinate), particle 0 at `warm_start` if given, and evaluates them.
+    pub fn initialize<O: SwarmObjective + ?Sized>(
+        &mut self,
+        objective: &mut O,
+        count: usize,
+        warm_start: Option<&[f64]>,
+        rng: &mut SwarmRng,
+    ) {
+        let n = objective.dim();
+        self.count = count;
+        self.position.clear();
+        self.position.resize(n * count, 0.0);
+        for i in 0..count {
+            for d in 0..n {
+                self.position[d * count + i] =
+                    rng.between(objective.lower()[d], objective.upper()[d]);
+            }
+        }
+        if let Some(start) = warm_start.filter(|s| s.len() == n) {
+            for d in 0..n {
+                self.position[d * count] =
+                    clamp(start[d], objective.lower()[d], objective.upper()[d]);
+            }
+        }
+        self.cost.clear();
+        self.cost.resize(count, 0.0);
+        objective.evaluate(&self.position, &mut self.cost);
+        self.best.clone_from(&self.position);
+        self.best_cost.clone_from(&self.cost);
+        self.elect_leader();
+    }
+
+    /// Coordinate `d` of the global best.
+    #[must_use]
+    pub fn leader_coordinate(&self, d: usize) -> f64 {
+        self.best[d * self.count + self.leader]
+    }
+
+    /// Replaces each personal best by the current position where that costs less. Branch-free:
+    /// whether a random particle improves is a coin flip the processor cannot predict.
+    pub fn keep_better(&mut self) {
+        let count = self.count;
+        // All-ones where the new position is better; selecting by mask keeps it branch-free.
+        self.improved.clear();
+        self.improved.extend(
+            self.cost
+                .iter()
+                .zip(&self.best_cost)
+                .map(|(&c, &bc)| 0u64.wrapping_sub(u64::from(c < bc))),
+        );
+        let select = |mask: u64, new: f64, old: f64| {
+            f64::from_bits((new.to_bits() & mask) | (old.to_bits() & !mask))
+        };
+        for (d, best) in self.best.chunks_exact_mut(count).enumerate() {
+            let position = &self.position[d * count..(d + 1) * count];
+            for ((b, &x), &mask) in best.iter_mut().zip(position).zip(&self.improved) {
+                *b = select(mask, x, *b);
+            }
+        }
+        for ((bc, &c), &mask) in self
+            .best_cost
+            .iter_mut()
+            .zip(&self.cost)
+            .zip(&self.improved)
+        {
+            *bc = select(mask, c, *bc);
+        }
+    }
+
+    /// Makes the particle with the lowest personal-best cost the leader (the first on ties).
+    /// The swarms call it once per generation (synchronous update, the textbook form of both).
+    pub fn elect_leader(&mut self) {
+        let mut leader = 0;
+        for (i, &cost) in self.best_cost.iter().enumerate() {
+            if cost < self.best_cost[leader] {
+                leader = i;
+            }
+        }
+        self.leader = leader;
+    }
+
+    /// The global best after `iterations` generations of a `dim`-dimensional search.
+    #[must_use]
+    pub fn result(&self, dim: usize, iterations: usize) -> SwarmResult {
+        SwarmResult {
+            position: (0..dim).map(|d| self.leader_coordinate(d)).collect(),
+            cost: self.best_cost[self.leader],
+            iterations,
+            evaluations: self.count * (iterations + 1),
+        }
+    }
+}
+
+impl SwarmResult {
+    /// The result as the [`Solution`] of a QP step, its cost measured on the full problem.
+    #[must_use]
+    pub fn into_solution(self, problem: &QpProblem) -> Solution {
+        let slack = problem.minimal_slack(&self.position);
+        Solution {
+            cost: problem.cost(&self.position),
+            increments: self.position,
+            slack,
+            iterations: u32::try_from(self.iterations).unwrap_or(u32::MAX),
+            evaluations: u32::try_from(self.evaluations).unwrap_or(u32::MAX),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[cfg(target_family = "wasm")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    use super::*;
+
+    fn problem_with_rows() -> QpProblem {
+        let mut problem = QpProblem {
+            dim: 2,
+            hessian: vec![2.0, 0.5, 0.5, 1.0],
+            linear: vec![0.3, -0.1],
+            constant: 0.7,
+            slack_weight: 10.0,
+            lower: vec![-1.0, -1.0],
+            upper: vec![1.0, 1.0],
+            ..QpProblem::default()
+        };
+        // x + y ≤ 3 never binds on the unit box; x − y ≤ 1 does.
+        problem.soft = LinearRows {
+            coefficients: vec![1.0, 1.0, 1.0, -1.0],
+            lower: vec![f64::NEG_INFINITY; 2],
+            upper: vec![3.0, 1.0],
+        };
+        // −0.5 ≤ y binds, as a penalised hard row.
+        problem.hard = LinearRows {
+            coefficients: vec![0.0, 1.0],
+            lower: vec![-0.5],
+            upper: vec![f64::INFINITY],
+        };
+        problem
+    }
+
+    #[test]
+    fn batch_evaluation_equals_the_problem_cost() {
+        let problem = problem_with_rows();
+        let mut objective = Objective::default();
+        objective.prepare(&problem, 1e6);
+        assert_eq!(objective.active_rows(), (1, 1));
+        let points = [
+            [1.0, -1.0],
+            [0.5, 0.2],
+            [-1.0, 1.0],
+            [1.0, 1.0],
+            [0.9, -0.3],
+            [0.0, -0.8],
+        ];
+        let count = points.len();
+        let mut x = vec![0.0; 2 * count];
+        for (i, p) in points.iter().enumerate() {
+            x[i] = p[0];
+            x[count + i] = p[1];
+        }
+        let mut cost = vec![0.0; count];
+        objective.evaluate(&x, &mut cost);
+        for (p, c) in points.iter().zip(&cost) {
+            let hard = problem.hard.squared_violation(p);
+            let expect = problem.cost(p) + 1e6 * hard;
+            assert!(
+                (c - expect).abs() <= 1e-12 * expect.abs().max(1.0),
+                "at {p:?}: {c} vs {expect}"
+            );
+        }
+    }
+
+    #[test]
+    fn personal_bests_keep_the_lower_cost() {
+        let mut p = Particles {
+            count: 2,
+            position: vec![1.0, 2.0, 3.0, 4.0],
+            cost: vec![5.0, 1.0],
+            best: vec![0.0; 4],
+            best_cost: vec![2.0, 2.0],
+            leader: 0,
+            improved: Vec::new(),
+        };
+        p.keep_better();
+        assert_eq!(p.best, vec![0.0, 2.0, 0.0, 4.0]);
+        assert_eq!(p.best_cost, vec![2.0, 1.0]);
+        p.elect_leader();
+        assert_eq!(p.leader, 1);
+        assert_eq!(p.leader_coordinate(1), 4.0);
+    }
+
+    #[test]
+    fn absurd_budgets_are_refused() {
+        assert!(SwarmSettings::default().validate().is_ok());
+        let huge = SwarmSettings {
+            particles: 1_000_000,
+            ..SwarmSettings::default()
+        };
+        assert!(huge.validate().is_err());
+        let product = SwarmSettings {
+            particles: 5000,
+            iterations: 5000,
+            ..SwarmSettings::default()
+        };
+        assert!(product.validate().is_err());
+        let zero = SwarmSettings {
+            iterations: 0,
+            ..SwarmSettings::default()
+        };
+        assert!(zero.validate().is_err());
+    }
+}
