@@ -39,6 +39,11 @@ pub mod plant;
 pub mod solver;
 pub mod trajectory;
 
-pub use controller::{Controller, ControllerConfig, ControllerStep};
+pub use controller::{Controller, ControllerConfig, ControllerStep, TrackingController};
+pub use nalgebra;
 pub use error::CoreError;
 pub use kinematics::{JointState, RobotGeometry};
+
+// The same tests run natively and, through this, in a headless browser.
+#[cfg(all(test, target_family = "wasm"))]
+wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);

@@ -7,6 +7,8 @@
 
 #[cfg(target_family = "wasm")]
 use wasm_bindgen_test::wasm_bindgen_test as test;
+#[cfg(target_family = "wasm")]
+wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
 
 use cdcr_core::controller::{Controller, ControllerConfig};
 use cdcr_core::cost::{LinearRows, QpProblem};

@@ -1,0 +1,98 @@
+//! `cdcr`: the command line of the cdcr project.
+//!
+//! ```text
+//! cdcr fk --theta RAD --alpha RAD [--length CM]      tip position, JSON
+//! cdcr ik --x CM --y CM --z CM [--length CM]         joint state, JSON
+//! cdcr run --task T --controller C [--plant P] …     one experiment's metrics, JSON
+//! cdcr table [--plant P] [--seeds K]                 the paper's Table 2 beside ours, Markdown
+//! cdcr bench                                         time per controller step, Markdown
+//! ```
+//!
+//! Bad input gets a one-line error naming the problem and exit code 2.
+
+mod bench;
+mod kinematics;
+mod paper;
+mod run;
+mod table;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Cable-driven continuum robot tracking: PCC kinematics, QPSO-MPC and its baselines.
+#[derive(Parser)]
+#[command(name = "cdcr", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Forward kinematics: the tip position (cm) of a joint state, as JSON {"x","y","z"}.
+    Fk(kinematics::FkArgs),
+    /// Inverse kinematics from a tip position (cm), as JSON {"theta","alpha"} (rad).
+    Ik(kinematics::IkArgs),
+    /// Runs one experiment and prints its metrics as JSON.
+    Run(Box<run::RunArgs>),
+    /// Prints the paper's Table 2 and circle simulation beside ours (mean ± std over seeds).
+    Table(table::TableArgs),
+    /// Prints the time per controller step for each controller and task.
+    Bench(bench::BenchArgs),
+}
+
+/// A failure to report: a one-line message and the exit code.
+#[derive(Debug)]
+pub struct Failure {
+    /// What went wrong, naming the problem.
+    pub message: String,
+    /// 2 for bad input, 1 for anything else.
+    pub code: u8,
+}
+
+impl Failure {
+    /// Bad input (exit code 2).
+    pub fn input(message: impl Into<String>) -> Self {
+        Self { message: message.into(), code: 2 }
+    }
+
+    /// A failure while running (exit code 1).
+    pub fn runtime(message: impl Into<String>) -> Self {
+        Self { message: message.into(), code: 1 }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            // Help and version are not errors; clap's usage errors exit 2.
+            let _ = e.print();
+            return ExitCode::from(u8::try_from(e.exit_code()).unwrap_or(2));
+        }
+    };
+    let result = match cli.command {
+        Command::Fk(args) => kinematics::fk(&args),
+        Command::Ik(args) => kinematics::ik(&args),
+        Command::Run(args) => run::run(&args),
+        Command::Table(args) => table::table(&args),
+        Command::Bench(args) => bench::bench(&args),
+    };
+    match result {
+        Ok(output) => {
+            #[allow(clippy::print_stdout)]
+            {
+                println!("{output}");
+            }
+            ExitCode::SUCCESS
+        }
+        Err(failure) => {
+            #[allow(clippy::print_stderr)]
+            {
+                eprintln!("error: {}", failure.message.replace('\n', " "));
+            }
+            ExitCode::from(failure.code)
+        }
+    }
+}

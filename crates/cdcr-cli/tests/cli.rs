@@ -1,0 +1,135 @@
+//! The `cdcr` binary end to end: outputs, exit codes, replay.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn cdcr(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cdcr")).args(args).output().expect("cdcr runs")
+}
+
+fn stdout(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
+fn stderr(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+fn json(output: &Output) -> serde_json::Value {
+    assert!(output.status.success(), "failed: {}", stderr(output));
+    serde_json::from_str(&stdout(output)).expect("JSON on stdout")
+}
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("cdcr-cli-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir.join(name)
+}
+
+/// Exit code 2 and a one-line message that names `needle`.
+fn assert_bad_input(output: &Output, needle: &str) {
+    assert_eq!(output.status.code(), Some(2), "stderr: {}", stderr(output));
+    let message = stderr(output);
+    assert!(message.contains(needle), "message {message:?} should name {needle:?}");
+    assert!(!message.contains("panicked"), "{message}");
+}
+
+#[test]
+fn fk_reproduces_the_paper_check_value() {
+    let theta = (5.0 * std::f64::consts::PI / 6.0).to_string();
+    let alpha = (std::f64::consts::PI / 3.0).to_string();
+    let p = json(&cdcr(&["fk", "--theta", &theta, "--alpha", &alpha]));
+    for (key, want) in [("x", 10.69), ("y", 18.52), ("z", 5.73)] {
+        let got = p[key].as_f64().expect("number");
+        assert!((got - want).abs() < 0.01, "{key} = {got}");
+    }
+}
+
+#[test]
+fn ik_inverts_fk() {
+    let p = json(&cdcr(&["fk", "--theta", "1.2", "--alpha", "-2.5", "--length", "25"]));
+    let (x, y, z) = (p["x"].to_string(), p["y"].to_string(), p["z"].to_string());
+    let j = json(&cdcr(&["ik", "--x", &x, "--y", &y, "--z", &z, "--length", "25"]));
+    assert!((j["theta"].as_f64().expect("θ") - 1.2).abs() < 1e-9);
+    assert!((j["alpha"].as_f64().expect("α") + 2.5).abs() < 1e-9);
+}
+
+#[test]
+fn bad_input_exits_2_with_a_message() {
+    assert_bad_input(&cdcr(&["fk", "--theta", "NaN", "--alpha", "0"]), "theta");
+    assert_bad_input(&cdcr(&["fk", "--theta", "1", "--alpha", "0", "--length", "-3"]), "length");
+    assert_bad_input(&cdcr(&["ik", "--x", "40", "--y", "0", "--z", "30"]), "off the surface");
+    assert_bad_input(&cdcr(&["run", "--task", "lemniscate"]), "lemniscate");
+    assert_bad_input(&cdcr(&["run", "--controller", "lqr"]), "lqr");
+    assert_bad_input(&cdcr(&["run", "--plant", "moon"]), "moon");
+    assert_bad_input(&cdcr(&["run", "--period", "-0.05"]), "period");
+    assert_bad_input(&cdcr(&["run", "--duration", "NaN"]), "duration");
+    assert_bad_input(&cdcr(&["table", "--seeds", "0"]), "seeds");
+    assert_bad_input(&cdcr(&["frobnicate"]), "frobnicate");
+}
+
+#[test]
+fn bad_configs_exit_2_naming_the_problem() {
+    let base = stdout(&cdcr(&["run", "--print-config", "--controller", "qpso-mpc"]));
+    let mut value: serde_json::Value = serde_json::from_str(&base).expect("config JSON");
+    value["controller"]["horizon"] = serde_json::json!({ "prediction": 3, "control": 5 });
+    let path = temp("md-gt-mq.json");
+    std::fs::write(&path, value.to_string()).expect("write");
+    assert_bad_input(&cdcr(&["run", "--config", path.to_str().expect("path")]), "Md = 5");
+
+    let path = temp("malformed.json");
+    std::fs::write(&path, "{ \"version\": 1, \"task\": ").expect("write");
+    assert_bad_input(&cdcr(&["run", "--config", path.to_str().expect("path")]), "malformed");
+
+    let mut value: serde_json::Value = serde_json::from_str(&base).expect("config JSON");
+    value["version"] = serde_json::json!(99);
+    let path = temp("version.json");
+    std::fs::write(&path, value.to_string()).expect("write");
+    assert_bad_input(&cdcr(&["run", "--config", path.to_str().expect("path")]), "version");
+
+    let mut value: serde_json::Value = serde_json::from_str(&base).expect("config JSON");
+    value["controller"]["solver"]["particles"] = serde_json::json!(1_000_000);
+    let path = temp("absurd.json");
+    std::fs::write(&path, value.to_string()).expect("write");
+    assert_bad_input(&cdcr(&["run", "--config", path.to_str().expect("path")]), "particles");
+
+    assert_bad_input(&cdcr(&["run", "--config", "/nonexistent/cdcr.json"]), "cannot read");
+}
+
+#[test]
+fn a_printed_config_replays_the_same_run() {
+    let args = ["--task", "cardioid", "--controller", "pso-mpc", "--plant", "lab", "--seed", "4"];
+    let direct = json(&cdcr(&[&["run"], &args[..]].concat()));
+    let config = stdout(&cdcr(&[&["run", "--print-config"], &args[..]].concat()));
+    let path = temp("replay.json");
+    std::fs::write(&path, config).expect("write");
+    let replayed = json(&cdcr(&["run", "--config", path.to_str().expect("path")]));
+    assert_eq!(direct["digest"], replayed["digest"]);
+    assert_eq!(direct["mean_error_cm"], replayed["mean_error_cm"]);
+    assert_eq!(direct["controller"], "pso-mpc");
+}
+
+#[test]
+fn same_seed_same_csv_bytes_other_seed_other_bytes() {
+    let csv = |seed: &str, name: &str| {
+        let path = temp(name);
+        let out = cdcr(&["run", "--task", "circle", "--controller", "qpso-mpc", "--plant", "lab", "--seed", seed, "--csv", path.to_str().expect("path")]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        std::fs::read(&path).expect("csv written")
+    };
+    let a = csv("7", "a.csv");
+    let b = csv("7", "b.csv");
+    let c = csv("8", "c.csv");
+    assert_eq!(a, b, "same seed must give byte-identical CSV");
+    assert_ne!(a, c, "another seed must change a swarm run");
+    let text = String::from_utf8(a).expect("utf-8");
+    assert_eq!(text.lines().count(), 126, "header + 125 steps");
+}
+
+#[test]
+fn bench_and_table_print_markdown() {
+    let out = cdcr(&["table", "--plant", "ideal", "--seeds", "1", "--controllers", "mpc,qpso-mpc"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("| qpso-mpc |") && text.contains("(2.19)"), "{text}");
+}

@@ -1,0 +1,599 @@
+//! Experiments: one serde configuration (task, period, duration, controller, plant, seed) with a
+//! stable, versioned JSON form; a runner that logs every step; and the paper's metrics.
+//!
+//! The runner is pure like the rest of the core: the only outside input is a clock, passed in
+//! as a function, which times the controller steps. Solver time is the one quantity of a log
+//! that differs from run to run; [`RunLog::digest`] and the default CSV leave it out, so the
+//! same configuration gives the same digest and the same CSV bytes on every machine.
+
+use core::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+
+use crate::controller::{Controller, ControllerConfig, TrackingController};
+use crate::cost::check_range;
+use crate::error::CoreError;
+use crate::kinematics::RobotGeometry;
+use crate::model::STATE_DIM;
+use crate::nmpc::{NmpcConfig, NonlinearController};
+use crate::plant::{Plant, PlantConfig, SimulatedPlant};
+use crate::solver::{PsoSettings, QpSettings, QpsoSettings, SolverConfig};
+use crate::trajectory::{ReferenceTrajectory, Task};
+
+/// The version of the JSON form written by this code. Readers accept exactly this version.
+pub const CONFIG_VERSION: u32 = 1;
+
+/// Largest seed accepted: `2⁵³ − 1`, so a seed survives a round trip through JavaScript.
+pub const MAX_SEED: u64 = (1 << 53) - 1;
+
+/// Most control steps one experiment may have (a guard against freezing a browser tab).
+pub const MAX_STEPS: usize = 200_000;
+
+/// The controller of an experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum ControllerSpec {
+    /// The paper's linear error-model MPC, its QP solved by the configured solver (exact QP,
+    /// PSO or QPSO).
+    Linear(ControllerConfig),
+    /// QPSO on the nonlinear PCC rollout (beyond the paper).
+    Nonlinear(NmpcConfig),
+}
+
+impl ControllerSpec {
+    /// The names accepted by [`from_name`](Self::from_name), in the order tables list them.
+    pub const NAMES: [&'static str; 4] = ["qpso-mpc", "pso-mpc", "mpc", "qpso-nmpc"];
+
+    /// A controller at Table 1 settings from its name: `mpc`, `pso-mpc`, `qpso-mpc` or
+    /// `qpso-nmpc`.
+    #[must_use]
+    pub fn from_name(name: &str) -> Option<Self> {
+        Some(match name {
+            "mpc" => ControllerSpec::Linear(ControllerConfig::mpc()),
+            "pso-mpc" => ControllerSpec::Linear(ControllerConfig::pso_mpc()),
+            "qpso-mpc" => ControllerSpec::Linear(ControllerConfig::qpso_mpc()),
+            "qpso-nmpc" => ControllerSpec::Nonlinear(NmpcConfig::default()),
+            _ => return None,
+        })
+    }
+
+    /// The controller's name (see [`from_name`](Self::from_name)).
+    #[must_use]
+    pub fn name(&self) -> &'static str {
+        match self {
+            ControllerSpec::Linear(c) => match c.solver {
+                SolverConfig::Qp(_) => "mpc",
+                SolverConfig::Pso(_) => "pso-mpc",
+                SolverConfig::Qpso(_) => "qpso-mpc",
+            },
+            ControllerSpec::Nonlinear(_) => "qpso-nmpc",
+        }
+    }
+
+    /// Turns the swarm's warm start on or off (no effect on the exact QP).
+    pub fn set_warm_start(&mut self, on: bool) {
+        match self {
+            ControllerSpec::Linear(c) => match &mut c.solver {
+                SolverConfig::Pso(PsoSettings { swarm, .. })
+                | SolverConfig::Qpso(QpsoSettings { swarm, .. }) => swarm.warm_start = on,
+                SolverConfig::Qp(QpSettings { .. }) => {}
+            },
+            ControllerSpec::Nonlinear(c) => c.swarm.swarm.warm_start = on,
+        }
+    }
+
+    /// Checks every parameter.
+    ///
+    /// # Errors
+    /// The first invalid parameter.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        match self {
+            ControllerSpec::Linear(c) => c.validate(),
+            ControllerSpec::Nonlinear(c) => c.validate(),
+        }
+    }
+
+    fn build(&self, geometry: RobotGeometry, period: f64, seed: u64) -> Result<Box<dyn TrackingController>, CoreError> {
+        Ok(match self {
+            ControllerSpec::Linear(c) => Box::new(Controller::new(c.clone(), geometry, period, seed)?),
+            ControllerSpec::Nonlinear(c) => Box::new(NonlinearController::new(c.clone(), geometry, period, seed)?),
+        })
+    }
+}
+
+/// Everything that defines an experiment. Its JSON form is stable within a
+/// [`CONFIG_VERSION`]: a saved configuration replays bit for bit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Format version, [`CONFIG_VERSION`].
+    pub version: u32,
+    /// What the tip follows.
+    pub task: Task,
+    /// Sampling period `T`, s.
+    pub period: f64,
+    /// Duration, s; the run has `⌊duration/T⌋` control steps.
+    pub duration: f64,
+    /// The robot as the controller models it (the plant may differ: model mismatch).
+    #[serde(default)]
+    pub geometry: RobotGeometry,
+    /// The controller.
+    pub controller: ControllerSpec,
+    /// The simulated robot.
+    pub plant: PlantConfig,
+    /// Seed of every random number: the swarm's, the plant's noise. The controller and the plant
+    /// draw from streams derived from it.
+    pub seed: u64,
+}
+
+impl ExperimentConfig {
+    /// The paper's setting for `task` with `controller`: the task's sampling period and natural
+    /// duration, Table 1 parameters, on `plant`.
+    #[must_use]
+    pub fn paper(task: Task, controller: ControllerSpec, plant: PlantConfig, seed: u64) -> Self {
+        Self {
+            version: CONFIG_VERSION,
+            period: task.paper_period(),
+            duration: task.natural_duration(),
+            task,
+            geometry: RobotGeometry::default(),
+            controller,
+            plant,
+            seed,
+        }
+    }
+
+    /// Reads the JSON form, validating everything.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the problem: malformed JSON, a wrong version, an invalid value.
+    pub fn from_json(text: &str) -> Result<Self, ConfigError> {
+        let version: VersionProbe = serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?;
+        if version.version != Some(CONFIG_VERSION) {
+            return Err(ConfigError::Version { found: version.version, expected: CONFIG_VERSION });
+        }
+        let config: Self = serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?;
+        config.validate().map_err(ConfigError::Invalid)?;
+        Ok(config)
+    }
+
+    /// The JSON form, pretty-printed.
+    #[must_use]
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Checks every parameter, and that the run is not absurdly long.
+    ///
+    /// # Errors
+    /// The first invalid parameter.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        if self.version != CONFIG_VERSION {
+            return Err(CoreError::InvalidParameter {
+                name: "version",
+                value: f64::from(self.version),
+                reason: "unsupported configuration version",
+            });
+        }
+        check_range("period", self.period, 1e-4, 1.0)?;
+        check_range("duration", self.duration, 1e-4, 3600.0)?;
+        #[allow(clippy::cast_precision_loss)]
+        if self.duration / self.period > MAX_STEPS as f64 {
+            return Err(CoreError::InvalidParameter {
+                name: "duration",
+                value: self.duration,
+                reason: "more than 200000 control steps",
+            });
+        }
+        if self.seed > MAX_SEED {
+            #[allow(clippy::cast_precision_loss)]
+            return Err(CoreError::InvalidParameter {
+                name: "seed",
+                value: self.seed as f64,
+                reason: "must be at most 2^53 - 1",
+            });
+        }
+        self.geometry.validate()?;
+        self.task.validate(&self.geometry)?;
+        self.controller.validate()?;
+        self.plant.validate()
+    }
+
+    /// The seed of the controller's random stream.
+    #[must_use]
+    pub fn controller_seed(&self) -> u64 {
+        split_seed(self.seed, 1)
+    }
+
+    /// The seed of the plant's random stream.
+    #[must_use]
+    pub fn plant_seed(&self) -> u64 {
+        split_seed(self.seed, 2)
+    }
+}
+
+/// Derives independent stream seeds from one experiment seed (SplitMix64's finaliser).
+fn split_seed(seed: u64, stream: u64) -> u64 {
+    let mut z = seed ^ stream.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+#[derive(Deserialize)]
+struct VersionProbe {
+    version: Option<u32>,
+}
+
+/// Why a configuration could not be read.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// Not JSON, or not the shape of a configuration.
+    #[error("malformed configuration: {0}")]
+    Malformed(String),
+    /// A version this code does not read.
+    #[error("unsupported configuration version {found:?}: this build reads version {expected}")]
+    Version {
+        /// The version found, if any.
+        found: Option<u32>,
+        /// The version this build reads.
+        expected: u32,
+    },
+    /// Well-formed but invalid.
+    #[error("invalid configuration: {0}")]
+    Invalid(#[from] CoreError),
+}
+
+/// One logged control step: the state at `t_k = k·T` and what the controller did about it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Time `t_k`, s.
+    pub time: f64,
+    /// Reference state `s_d(k)`.
+    pub reference: [f64; STATE_DIM],
+    /// True state `s(k)`.
+    pub state: [f64; STATE_DIM],
+    /// The estimate the controller was given.
+    pub estimate: [f64; STATE_DIM],
+    /// Control applied over `[t_k, t_{k+1})`, rad/s.
+    pub control: [f64; 2],
+    /// True cable length changes `Δl_i`, cm.
+    pub cables: [f64; 4],
+    /// The optimiser's cost at its solution.
+    pub cost: f64,
+    /// The slack `ε` of the state bounds at the solution.
+    pub slack: f64,
+    /// Optimiser iterations.
+    pub iterations: u32,
+    /// Wall time of the controller step, s (measured; not deterministic).
+    pub solver_time: f64,
+}
+
+impl StepRecord {
+    /// Euclidean distance from the tip to the reference position, cm (the paper's error).
+    #[must_use]
+    pub fn tracking_error(&self) -> f64 {
+        let d = [
+            self.state[0] - self.reference[0],
+            self.state[1] - self.reference[1],
+            self.state[2] - self.reference[2],
+        ];
+        libm::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    }
+}
+
+/// The log of a run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RunLog {
+    /// Sampling period, s.
+    pub period: f64,
+    /// One record per control step.
+    pub records: Vec<StepRecord>,
+}
+
+/// The CSV header (without the optional timing column).
+pub const CSV_HEADER: &str = "step,time_s,ref_x_cm,ref_y_cm,ref_z_cm,ref_theta_rad,ref_alpha_rad,\
+x_cm,y_cm,z_cm,theta_rad,alpha_rad,est_x_cm,est_y_cm,est_z_cm,est_theta_rad,est_alpha_rad,\
+theta_dot_rad_s,alpha_dot_rad_s,dl1_cm,dl2_cm,dl3_cm,dl4_cm,error_cm,cost,slack,iterations";
+
+impl RunLog {
+    /// The log as CSV, one row per step, numbers in Rust's shortest round-trip form. With
+    /// `timing`, a last column `solver_time_us` (which differs between runs).
+    #[must_use]
+    pub fn to_csv(&self, timing: bool) -> String {
+        let mut out = String::with_capacity(400 * (self.records.len() + 1));
+        out.push_str(CSV_HEADER);
+        out.push_str(if timing { ",solver_time_us\n" } else { "\n" });
+        for (k, r) in self.records.iter().enumerate() {
+            let _ = write!(out, "{k},{}", r.time);
+            for v in r.reference.iter().chain(&r.state).chain(&r.estimate).chain(&r.control).chain(&r.cables) {
+                let _ = write!(out, ",{v}");
+            }
+            let _ = write!(out, ",{},{},{},{}", r.tracking_error(), r.cost, r.slack, r.iterations);
+            if timing {
+                let _ = write!(out, ",{}", r.solver_time * 1e6);
+            }
+            out.push('\n');
+        }
+        out
+    }
+
+    /// A 64-bit FNV-1a digest of every deterministic number of the log (all but solver time),
+    /// bit for bit: equal digests mean the same run.
+    #[must_use]
+    pub fn digest(&self) -> u64 {
+        let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut feed = |bits: u64| {
+            for byte in bits.to_le_bytes() {
+                hash ^= u64::from(byte);
+                hash = hash.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        feed(self.period.to_bits());
+        for r in &self.records {
+            feed(r.time.to_bits());
+            for v in r.reference.iter().chain(&r.state).chain(&r.estimate).chain(&r.control).chain(&r.cables) {
+                feed(v.to_bits());
+            }
+            feed(r.cost.to_bits());
+            feed(r.slack.to_bits());
+            feed(u64::from(r.iterations));
+        }
+        hash
+    }
+}
+
+/// The metrics of a run (times in s, distances in cm).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// The controller's name.
+    pub controller: String,
+    /// The task's name.
+    pub task: String,
+    /// Control steps.
+    pub steps: usize,
+    /// Mean Euclidean tracking error over the whole run, approach included (the paper's
+    /// measure), cm.
+    pub mean_error_cm: f64,
+    /// Standard deviation of the tracking error, cm.
+    pub std_error_cm: f64,
+    /// Largest tracking error, cm.
+    pub max_error_cm: f64,
+    /// Tracking error at the last step, cm.
+    pub final_error_cm: f64,
+    /// Largest tracking error from 4 s on (`null` for shorter runs), cm.
+    pub steady_error_cm: Option<f64>,
+    /// Response time: the earliest time after which the error stays within 5% of its initial
+    /// value for the rest of the run (`null` if it never settles), s.
+    pub response_time_s: Option<f64>,
+    /// Set-point only: how far the tip passes the target along the start→target line, as a
+    /// percentage of that distance, %.
+    pub overshoot_percent: Option<f64>,
+    /// Median controller-step time, µs.
+    pub solver_time_median_us: f64,
+    /// 99th-percentile controller-step time, µs.
+    pub solver_time_p99_us: f64,
+    /// Largest slack `ε` any step needed (0 when the state bounds never bind).
+    pub max_slack: f64,
+    /// The log's digest, in hexadecimal (see [`RunLog::digest`]).
+    pub digest: String,
+}
+
+/// The time from which `errors` stays within `band`, or `None`.
+fn settling_time(errors: &[f64], band: f64, period: f64) -> Option<f64> {
+    let last_outside = errors.iter().rposition(|&e| e > band);
+    #[allow(clippy::cast_precision_loss)]
+    match last_outside {
+        None => Some(0.0),
+        Some(k) if k + 1 < errors.len() => Some((k + 1) as f64 * period),
+        Some(_) => None,
+    }
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
+    let index = libm::round((sorted.len() - 1) as f64 * q) as usize;
+    sorted[index.min(sorted.len() - 1)]
+}
+
+impl Metrics {
+    /// The metrics as pretty-printed JSON.
+    #[must_use]
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// The metrics of `log`, a run of `config`.
+    #[must_use]
+    pub fn of(config: &ExperimentConfig, log: &RunLog) -> Self {
+        let errors: Vec<f64> = log.records.iter().map(StepRecord::tracking_error).collect();
+        #[allow(clippy::cast_precision_loss)]
+        let n = errors.len().max(1) as f64;
+        let mean = errors.iter().sum::<f64>() / n;
+        let variance = errors.iter().map(|e| (e - mean) * (e - mean)).sum::<f64>() / n;
+        let max = errors.iter().copied().fold(0.0, f64::max);
+        let initial = errors.first().copied().unwrap_or(0.0);
+        let steady_from = libm::ceil(4.0 / log.period - 1e-9);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let steady_from = steady_from as usize;
+        let steady = (steady_from < errors.len()).then(|| errors[steady_from..].iter().copied().fold(0.0, f64::max));
+        let overshoot = matches!(config.task, Task::Setpoint).then(|| {
+            let (start, target) = log.records.first().map_or(([0.0; STATE_DIM], [0.0; STATE_DIM]), |r| (r.state, r.reference));
+            let line = [target[0] - start[0], target[1] - start[1], target[2] - start[2]];
+            let length = libm::sqrt(line[0] * line[0] + line[1] * line[1] + line[2] * line[2]).max(1e-12);
+            let beyond = log
+                .records
+                .iter()
+                .map(|r| {
+                    let along = ((r.state[0] - start[0]) * line[0]
+                        + (r.state[1] - start[1]) * line[1]
+                        + (r.state[2] - start[2]) * line[2])
+                        / length;
+                    along - length
+                })
+                .fold(0.0, f64::max);
+            100.0 * beyond / length
+        });
+        let mut times: Vec<f64> = log.records.iter().map(|r| r.solver_time * 1e6).collect();
+        times.sort_by(f64::total_cmp);
+        Self {
+            controller: config.controller.name().to_owned(),
+            task: config.task.name().to_owned(),
+            steps: log.records.len(),
+            mean_error_cm: mean,
+            std_error_cm: libm::sqrt(variance),
+            max_error_cm: max,
+            final_error_cm: errors.last().copied().unwrap_or(0.0),
+            steady_error_cm: steady,
+            response_time_s: settling_time(&errors, 0.05 * initial, log.period),
+            overshoot_percent: overshoot,
+            solver_time_median_us: percentile(&times, 0.5),
+            solver_time_p99_us: percentile(&times, 0.99),
+            max_slack: log.records.iter().map(|r| r.slack).fold(0.0, f64::max),
+            digest: format!("{:016x}", log.digest()),
+        }
+    }
+}
+
+/// An experiment being run step by step (the browser and the bridge drive it one period at a
+/// time; [`run`] drives it to the end).
+pub struct Experiment {
+    config: ExperimentConfig,
+    reference: ReferenceTrajectory,
+    controller: Box<dyn TrackingController>,
+    plant: SimulatedPlant,
+    log: RunLog,
+}
+
+impl core::fmt::Debug for Experiment {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Experiment").field("config", &self.config).field("step", &self.log.records.len()).finish_non_exhaustive()
+    }
+}
+
+impl Experiment {
+    /// Validates `config` and sets the experiment up at `t = 0`, the robot straight.
+    ///
+    /// # Errors
+    /// The first invalid parameter.
+    pub fn new(config: ExperimentConfig) -> Result<Self, CoreError> {
+        config.validate()?;
+        let reference = ReferenceTrajectory::sample(&config.task, &config.geometry, config.period, config.duration)?;
+        let controller = config.controller.build(config.geometry, config.period, config.controller_seed())?;
+        let plant = SimulatedPlant::new(&config.plant, config.geometry, config.plant_seed())?;
+        let log = RunLog { period: config.period, records: Vec::with_capacity(reference.steps()) };
+        Ok(Self { config, reference, controller, plant, log })
+    }
+
+    /// The configuration.
+    #[must_use]
+    pub fn config(&self) -> &ExperimentConfig {
+        &self.config
+    }
+
+    /// The sampled reference.
+    #[must_use]
+    pub fn reference(&self) -> &ReferenceTrajectory {
+        &self.reference
+    }
+
+    /// Steps taken so far.
+    #[must_use]
+    pub fn steps_done(&self) -> usize {
+        self.log.records.len()
+    }
+
+    /// Steps in the whole run.
+    #[must_use]
+    pub fn steps_total(&self) -> usize {
+        self.reference.steps()
+    }
+
+    /// Whether every step has been taken.
+    #[must_use]
+    pub fn is_finished(&self) -> bool {
+        self.steps_done() >= self.steps_total()
+    }
+
+    /// The plant.
+    #[must_use]
+    pub fn plant(&self) -> &SimulatedPlant {
+        &self.plant
+    }
+
+    /// The log so far.
+    #[must_use]
+    pub fn log(&self) -> &RunLog {
+        &self.log
+    }
+
+    /// Takes one control step (nothing once finished); `clock` returns seconds and times the
+    /// controller. Returns the step's record.
+    ///
+    /// # Errors
+    /// The controller's error.
+    pub fn step(&mut self, clock: &mut dyn FnMut() -> f64) -> Result<Option<&StepRecord>, CoreError> {
+        let k = self.steps_done();
+        if k >= self.steps_total() {
+            return Ok(None);
+        }
+        let estimate = self.plant.measurement();
+        let state = self.plant.state();
+        let cables = self.plant.cable_lengths();
+        let window = self.reference.window(k);
+        let started = clock();
+        let step = self.controller.step(&estimate, &window)?;
+        let solver_time = (clock() - started).max(0.0);
+        self.plant.advance(step.control, self.config.period);
+        #[allow(clippy::cast_precision_loss)]
+        let time = k as f64 * self.config.period;
+        self.log.records.push(StepRecord {
+            time,
+            reference: window.at(0).state,
+            state,
+            estimate,
+            control: step.control,
+            cables,
+            cost: step.solution.cost,
+            slack: step.solution.slack,
+            iterations: step.solution.iterations,
+            solver_time,
+        });
+        Ok(self.log.records.last())
+    }
+
+    /// The metrics of the log so far.
+    #[must_use]
+    pub fn metrics(&self) -> Metrics {
+        Metrics::of(&self.config, &self.log)
+    }
+
+    /// Ends the experiment, returning its log.
+    #[must_use]
+    pub fn into_log(self) -> RunLog {
+        self.log
+    }
+}
+
+/// Runs `config` to the end; `clock` returns seconds and times the controller steps.
+///
+/// # Errors
+/// An invalid configuration, or a controller error.
+pub fn run(config: &ExperimentConfig, clock: &mut dyn FnMut() -> f64) -> Result<(RunLog, Metrics), CoreError> {
+    let mut experiment = Experiment::new(config.clone())?;
+    while !experiment.is_finished() {
+        experiment.step(clock)?;
+    }
+    let metrics = experiment.metrics();
+    Ok((experiment.into_log(), metrics))
+}
+
+/// A clock that always reads zero: for runs whose timing does not matter.
+pub fn no_clock() -> f64 {
+    0.0
+}
