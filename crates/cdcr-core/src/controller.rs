@@ -222,7 +222,7 @@ impl Controller {
     }
 }
 
-fn check_finite(what: &'static str, values: &[f64]) -> Result<(), CoreError> {
+pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), CoreError> {
     match values.iter().position(|v| !v.is_finite()) {
         Some(index) => Err(CoreError::NonFinite { what, index }),
         None => Ok(()),

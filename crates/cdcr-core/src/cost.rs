@@ -317,6 +317,43 @@ impl QpProblem {
     }
 }
 
+/// The box of the decision `ΔW` (2·Md), written into `lower` and `upper`: the increment bound,
+/// intersected for the first step with the control bound `h_min ≤ h(k−1) + Δw(k) ≤ h_max`. Both
+/// contain 0 while `h(k−1)` is within bounds; if it is not, the control bound wins (it is the
+/// actuator's limit) and the box collapses onto its nearest point.
+pub(crate) fn increment_box(
+    bounds: &Bounds,
+    previous_control: [f64; CONTROL_DIM],
+    md: usize,
+    lower: &mut Vec<f64>,
+    upper: &mut Vec<f64>,
+) {
+    lower.clear();
+    upper.clear();
+    for i in 0..CONTROL_DIM * md {
+        let c = i % CONTROL_DIM;
+        let (mut lo, mut hi) = (-bounds.increment_max[c], bounds.increment_max[c]);
+        if i < CONTROL_DIM {
+            let (clo, chi) = (
+                bounds.control_min[c] - previous_control[c],
+                bounds.control_max[c] - previous_control[c],
+            );
+            lo = lo.max(clo);
+            hi = hi.min(chi);
+            if lo > hi {
+                let v = if chi < -bounds.increment_max[c] {
+                    chi
+                } else {
+                    clo
+                };
+                (lo, hi) = (v, v);
+            }
+        }
+        lower.push(lo);
+        upper.push(hi);
+    }
+}
+
 /// Builds the step's [`QpProblem`] from the prediction (eqs 20–25), reusing its storage.
 #[derive(Clone, Debug, Default)]
 pub struct CostBuilder {
@@ -387,34 +424,7 @@ impl CostBuilder {
             p.hessian[i * n + i] += weights.increment[i % CONTROL_DIM];
         }
 
-        // Box: the increment bound, intersected with the first step's control bound
-        // h_min ≤ h(k−1) + Δw(k) ≤ h_max. Both contain 0 while h(k−1) is within bounds; if it is
-        // not, the control bound wins (it is the actuator's limit) and the box collapses onto
-        // its nearest point.
-        p.lower.clear();
-        p.upper.clear();
-        for i in 0..n {
-            let c = i % CONTROL_DIM;
-            let (mut lo, mut hi) = (-bounds.increment_max[c], bounds.increment_max[c]);
-            if i < CONTROL_DIM {
-                let (clo, chi) = (
-                    bounds.control_min[c] - previous_control[c],
-                    bounds.control_max[c] - previous_control[c],
-                );
-                lo = lo.max(clo);
-                hi = hi.min(chi);
-                if lo > hi {
-                    let v = if chi < -bounds.increment_max[c] {
-                        chi
-                    } else {
-                        clo
-                    };
-                    (lo, hi) = (v, v);
-                }
-            }
-            p.lower.push(lo);
-            p.upper.push(hi);
-        }
+        increment_box(bounds, previous_control, md, &mut p.lower, &mut p.upper);
 
         // Control bounds for later steps (Md > 1): h(k+j) = h_d(k+j) + w̃(k−1) + Σ_{i≤j} Δw(k+i).
         p.hard.clear();

@@ -27,7 +27,7 @@ use crate::error::CoreError;
 
 /// Below this bending angle (rad) the shape functions use their Taylor series; above it the
 /// closed forms, whose rounding error there is below 1e-13 relative.
-const SERIES_THRESHOLD: f64 = 0.1;
+pub(crate) const SERIES_THRESHOLD: f64 = 0.1;
 
 /// Geometry of the robot (paper, "Mechanical structure"): one silicone backbone with six joint
 /// disks and four cables 90° apart, terminated on the last disk.

@@ -35,6 +35,7 @@ pub mod cost;
 pub mod error;
 pub mod kinematics;
 pub mod model;
+pub mod nmpc;
 pub mod plant;
 pub mod solver;
 pub mod trajectory;

@@ -1,0 +1,72 @@
+//! One whole QPSO-NMPC step (set the rollout objective up, run the swarm over the nonlinear
+//! rollout) at Table 1 settings (`Mq = 20`, `Md = 1`, `N = 50`, 50 iterations), with the state
+//! constraints in place: the same two situations as `controller_step`, to be read beside its
+//! `qpso_mpc` numbers.
+//!
+//! `cargo bench -p cdcr-core --bench controller_step --bench nmpc_step`
+
+use std::hint::black_box;
+
+use cdcr_core::controller::{Controller, ControllerConfig};
+use cdcr_core::kinematics::RobotGeometry;
+use cdcr_core::nmpc::{NmpcConfig, NonlinearController};
+use cdcr_core::plant::{IdealPlant, Plant};
+use cdcr_core::trajectory::{ReferenceTrajectory, Task};
+use criterion::{Criterion, criterion_group, criterion_main};
+
+/// Drives the ideal robot with the exact MPC for `steps` steps and returns the measured state
+/// and the last control there (the same situations as `controller_step`).
+fn situation(task: &Task, steps: usize) -> (ReferenceTrajectory, [f64; 5], [f64; 2]) {
+    let geometry = RobotGeometry::default();
+    let reference = ReferenceTrajectory::sample(
+        task,
+        &geometry,
+        task.paper_period(),
+        task.natural_duration(),
+    )
+    .expect("built-in task");
+    let mut controller =
+        Controller::new(ControllerConfig::mpc(), geometry, reference.period, 0).expect("mpc");
+    let mut plant = IdealPlant::new(geometry);
+    for k in 0..steps {
+        let step = controller
+            .step(&plant.measurement(), &reference.window(k))
+            .expect("step");
+        plant.advance(step.control, reference.period);
+    }
+    (
+        reference,
+        plant.measurement(),
+        controller.previous_control(),
+    )
+}
+
+fn bench(c: &mut Criterion) {
+    let geometry = RobotGeometry::default();
+    let scenarios = [
+        ("circle_k10", Task::Circle, 10),
+        ("setpoint_k40", Task::Setpoint, 40),
+    ];
+    for (scenario, task, k) in scenarios {
+        let (reference, measured, previous) = situation(&task, k);
+        let mut group = c.benchmark_group(format!("nmpc_step/{scenario}"));
+        let mut controller =
+            NonlinearController::new(NmpcConfig::default(), geometry, reference.period, 7)
+                .expect("controller");
+        let window = reference.window(k);
+        group.bench_function("qpso_nmpc", |b| {
+            b.iter(|| {
+                controller.set_previous_control(previous);
+                black_box(
+                    controller
+                        .step(black_box(&measured), &window)
+                        .expect("step"),
+                )
+            });
+        });
+        group.finish();
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,779 @@
+//! QPSO-NMPC: the QPSO swarm of QPSO-MPC, minimising the cost of eq 20 on the *nonlinear* PCC
+//! rollout instead of the linear error model (eqs 14–19).
+//!
+//! The decision is the same as the linear MPC's: the control increments
+//! `ΔW = [Δw(k); …; Δw(k+Md−1)]` (2·Md, rad/s) in the same box (the increment bound intersected
+//! with the first step's control bound around `h(k−1)`, see [`cost`](crate::cost)). From the
+//! measured joint state `Θ(k) = (s₃, s₄)` the rollout is
+//!
+//! - `h(k+j) = h(k−1) + Σ_{i≤min(j, Md−1)} Δw(k+i)` (the last control held after `Md`),
+//! - `Θ(k+j+1) = Θ(k+j) + T·h(k+j)` (the plant's own integration of the rates),
+//! - `s(k+j) = [p(Θ(k+j)), Θ(k+j)]` with `p` the tip position of the nominal geometry (eq 6),
+//!
+//! and the cost is eq 20 on it:
+//! `F = Σ_{j=1..Mq} ‖s(k+j) − s_d(k+j)‖²_B + Σ_{j<Md} ‖Δw(k+j)‖²_C + ρ·ε²`, the `α` error wrapped
+//! to `(−π, π]` and `ε` the largest violation of the state bounds over the horizon. Control bounds
+//! beyond the first step (`Md > 1`) enter as the penalty `μ·Σ violation²`, as in the linear
+//! swarms. At `ΔW = 0` the rollout holds the previous control (the decision is the increment of
+//! the actual control, not of `w̃ = h − h_d`).
+//!
+//! Two consequences of comparing a rollout of the actual control with the reference's states:
+//! with `Md = 1` one control is held over the whole horizon, so where the reference's rates change
+//! within it (the cardioid's and the polyline's corners) the optimum compromises, while the linear
+//! model's `w̃` implicitly follows `h_d`; and past the end of a reference the window holds its
+//! last sample, which the rollout reads as a stop, braking up to a horizon early.
+//!
+//! ## Speed
+//!
+//! A rollout step must cost a few nanoseconds (Table 1: 50 particles × 51 evaluations × 20 steps
+//! per control step). Over a stretch of constant control, `θ/2` and `α` advance by the same angle
+//! every step, so their sines and cosines follow by the angle-addition recurrence (four
+//! multiplications and two additions each) from one `libm::sincos` per particle and control
+//! change; the shared start `Θ(k)` costs two more per step of the controller. With the half angle,
+//! `sin θ = 2·sin(θ/2)·cos(θ/2)` and `1 − cos θ = 2·sin²(θ/2)` keep full relative precision, and
+//! below 0.1 rad, where dividing by `θ` would lose it, the shape functions come
+//! from [`ShapeTerms::at`]'s Taylor series. The `α` error is the step's
+//! `wrap(α(k) − α_d(k+j))`, computed once per controller step, plus the rollout's turn
+//! `α(k+j) − α(k)`, brought back to `(−π, π]` by one conditional `±2π` when no rollout in the box
+//! can turn by 2π over the horizon (by [`wrap_angle`] otherwise). The recurrence drifts by about one rounding per
+//! step (≈ 1e-15 over a horizon); every operation runs in a fixed order, so the bits are the same
+//! on every target.
+
+use core::f64::consts::{PI, TAU};
+
+use serde::{Deserialize, Serialize};
+
+use crate::controller::{ControllerStep, TrackingController, check_finite};
+use crate::cost::{Bounds, Weights, check_range, increment_box};
+use crate::error::CoreError;
+use crate::kinematics::{RobotGeometry, SERIES_THRESHOLD, ShapeTerms, wrap_angle};
+use crate::model::{CONTROL_DIM, Horizon, STATE_DIM};
+use crate::solver::swarm::SwarmObjective;
+use crate::solver::{QpsoSettings, QpsoSolver, Solution};
+use crate::trajectory::ReferenceWindow;
+
+/// Everything that defines a QPSO-NMPC controller. Defaults are Table 1 and `PAPER.md`'s, the
+/// same as QPSO-MPC's: `Mq = 20`, `Md = 1`, `N = 50` particles, 50 iterations.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NmpcConfig {
+    /// `Mq` and `Md`.
+    pub horizon: Horizon,
+    /// `B`, `C`, `ρ` of eq 20.
+    pub weights: Weights,
+    /// Control, increment and state bounds (the same fields, and meaning, as the linear MPC's).
+    pub bounds: Bounds,
+    /// The swarm's budget and `η` schedule; `swarm.penalty` is the weight `μ` of violated
+    /// control bounds beyond the first step.
+    pub qpso: QpsoSettings,
+}
+
+impl NmpcConfig {
+    /// Checks every part.
+    ///
+    /// # Errors
+    /// The first problem found, naming the parameter.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        self.horizon.validate()?;
+        self.weights.validate()?;
+        self.bounds.validate()?;
+        self.qpso.validate()
+    }
+}
+
+/// The value of one decision `ΔW` under the rollout cost.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RolloutCost {
+    /// `F(ΔW, ε)` of eq 20 on the nonlinear rollout, with the smallest admissible slack.
+    pub cost: f64,
+    /// That slack `ε`: the largest violation of a state bound over the horizon (rad for `θ`).
+    pub slack: f64,
+    /// Sum of squared violations of the control bounds beyond the first step, (rad/s)²
+    /// (always 0 for `Md = 1`); the swarm adds it to `cost` weighted by `μ`.
+    pub control_violation: f64,
+}
+
+/// Where a rollout starts: `θ(k)` and the sines and cosines of `θ(k)/2` and `α(k)` that the
+/// recurrences start from.
+#[derive(Clone, Copy, Debug, Default)]
+struct RolloutStart {
+    theta: f64,
+    half_theta_sin: f64,
+    half_theta_cos: f64,
+    alpha_sin: f64,
+    alpha_cos: f64,
+}
+
+/// The per-step rotations of a constant control `h` over one period: `T·θ̇/2` and `T·α̇`.
+#[derive(Clone, Copy, Debug)]
+struct StepTurn {
+    half_theta_sin: f64,
+    half_theta_cos: f64,
+    alpha_sin: f64,
+    alpha_cos: f64,
+}
+
+impl StepTurn {
+    #[inline(always)]
+    fn of(rate: [f64; CONTROL_DIM], period: f64) -> Self {
+        let (half_theta_sin, half_theta_cos) = libm::sincos(0.5 * (period * rate[0]));
+        let (alpha_sin, alpha_cos) = libm::sincos(period * rate[1]);
+        Self {
+            half_theta_sin,
+            half_theta_cos,
+            alpha_sin,
+            alpha_cos,
+        }
+    }
+}
+
+/// The reference at one step of the horizon.
+#[derive(Clone, Copy, Debug)]
+struct StepTarget {
+    /// `s_d(k+j)`.
+    state: [f64; STATE_DIM],
+    /// `wrap(α(k) − α_d(k+j))`: the `α` error of the rollout is this plus the rollout's own
+    /// turn `α(k+j) − α(k)`, wrapped again.
+    alpha_offset: f64,
+}
+
+/// A bounded state component: index into `s`, lower and upper bound (±∞ for none).
+#[derive(Clone, Copy, Debug)]
+struct StateLimit {
+    component: usize,
+    lower: f64,
+    upper: f64,
+}
+
+/// The swarm's objective for one step: the rollout cost of every particle's `ΔW`.
+///
+/// Built by [`NonlinearController::objective`]; evaluated through [`SwarmObjective`] (a whole
+/// swarm, coordinate-major) or [`assess`](Self::assess) (one decision).
+#[derive(Clone, Debug, Default)]
+pub struct RolloutObjective {
+    horizon: Horizon,
+    period: f64,
+    length: f64,
+    weights: Weights,
+    penalty: f64,
+    control_min: [f64; CONTROL_DIM],
+    control_max: [f64; CONTROL_DIM],
+    previous_control: [f64; CONTROL_DIM],
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+    start: RolloutStart,
+    /// The references for `j = 1..=Mq`.
+    targets: Vec<StepTarget>,
+    limits: Vec<StateLimit>,
+    /// Whether no rollout in the box turns `α` by 2π or more over the horizon, so that one
+    /// conditional `±2π` wraps every `α` error (else [`wrap_angle`] does).
+    wrap_once: bool,
+}
+
+impl RolloutObjective {
+    /// Sets the objective up for the step from the measured state `measured` (only its joint
+    /// part `Θ(k)` is used) with the previous control `previous_control`.
+    fn prepare(
+        &mut self,
+        config: &NmpcConfig,
+        geometry: &RobotGeometry,
+        period: f64,
+        measured: &[f64; STATE_DIM],
+        previous_control: [f64; CONTROL_DIM],
+        reference: &ReferenceWindow<'_>,
+    ) {
+        let bounds = &config.bounds;
+        self.horizon = config.horizon;
+        self.period = period;
+        self.length = geometry.length;
+        self.weights = config.weights;
+        self.penalty = config.qpso.swarm.penalty;
+        self.control_min = bounds.control_min;
+        self.control_max = bounds.control_max;
+        self.previous_control = previous_control;
+        increment_box(
+            bounds,
+            previous_control,
+            config.horizon.control,
+            &mut self.lower,
+            &mut self.upper,
+        );
+        let (theta, alpha) = (measured[3], measured[4]);
+        let (half_theta_sin, half_theta_cos) = libm::sincos(0.5 * theta);
+        let (alpha_sin, alpha_cos) = libm::sincos(alpha);
+        self.start = RolloutStart {
+            theta,
+            half_theta_sin,
+            half_theta_cos,
+            alpha_sin,
+            alpha_cos,
+        };
+        self.targets.clear();
+        self.targets
+            .extend((1..=config.horizon.prediction).map(|j| {
+                let state = reference.at(j).state;
+                StepTarget {
+                    state,
+                    alpha_offset: wrap_angle(alpha - state[4]),
+                }
+            }));
+        // |α̇| over the box, and after Md − 1 further increments, bounds the turn of α.
+        let md = config.horizon.control;
+        let first_rate = (previous_control[1] + self.lower[1])
+            .abs()
+            .max((previous_control[1] + self.upper[1]).abs());
+        #[allow(clippy::cast_precision_loss)]
+        let (later, steps) = ((md - 1) as f64, config.horizon.prediction as f64);
+        let turn = steps * period * (first_rate + later * bounds.increment_max[1]);
+        // The offset is within π of 0, so a turn below 2π (with room for rounding) keeps the
+        // error within 3π: one ±2π brings it to (−π, π].
+        self.wrap_once = turn < 6.0;
+        self.limits.clear();
+        for c in 0..STATE_DIM {
+            let (lo, hi) = (bounds.state_min[c], bounds.state_max[c]);
+            if lo.is_some() || hi.is_some() {
+                self.limits.push(StateLimit {
+                    component: c,
+                    lower: lo.unwrap_or(f64::NEG_INFINITY),
+                    upper: hi.unwrap_or(f64::INFINITY),
+                });
+            }
+        }
+    }
+
+    /// The cost of the decision `increments` (`ΔW`, 2·Md, rad/s).
+    ///
+    /// # Errors
+    /// [`CoreError::DimensionMismatch`] if `increments` is not 2·Md long.
+    pub fn assess(&self, increments: &[f64]) -> Result<RolloutCost, CoreError> {
+        let dim = self.lower.len();
+        if increments.len() != dim {
+            return Err(CoreError::DimensionMismatch {
+                what: "control increments ΔW",
+                expected: dim,
+                got: increments.len(),
+            });
+        }
+        Ok(self.rollout(increments, 1, 0))
+    }
+
+    /// The rollout of particle `i` of a swarm of `count` stored coordinate-major in `x`.
+    #[inline(always)]
+    fn rollout(&self, x: &[f64], count: usize, i: usize) -> RolloutCost {
+        let (period, l) = (self.period, self.length);
+        let (b, c) = (&self.weights.state, &self.weights.increment);
+        let md = self.horizon.control;
+
+        let first = [x[i], x[count + i]];
+        let mut rate = [
+            self.previous_control[0] + first[0],
+            self.previous_control[1] + first[1],
+        ];
+        let mut increments = c[0] * first[0] * first[0] + c[1] * first[1] * first[1];
+        let mut control_violation = 0.0;
+        let mut turn = StepTurn::of(rate, period);
+
+        let s = &self.start;
+        // θ(k+j), and the turn α(k+j) − α(k).
+        let (mut theta, mut turned) = (s.theta, 0.0);
+        let (mut half_sin, mut half_cos) = (s.half_theta_sin, s.half_theta_cos);
+        let (mut alpha_sin, mut alpha_cos) = (s.alpha_sin, s.alpha_cos);
+        let mut tracking = 0.0;
+        let mut worst: f64 = 0.0;
+
+        for (j, target) in self.targets.iter().enumerate() {
+            if j > 0 && j < md {
+                // h(k+j) = h(k+j−1) + Δw(k+j), its bounds as penalties.
+                for d in 0..CONTROL_DIM {
+                    let dw = x[(CONTROL_DIM * j + d) * count + i];
+                    rate[d] += dw;
+                    increments += c[d] * dw * dw;
+                    let v = (rate[d] - self.control_max[d])
+                        .max(self.control_min[d] - rate[d])
+                        .max(0.0);
+                    control_violation += v * v;
+                }
+                turn = StepTurn::of(rate, period);
+            }
+            // Θ(k+j+1) = Θ(k+j) + T·h(k+j), and the angle-addition recurrences alongside.
+            theta += period * rate[0];
+            turned += period * rate[1];
+            (half_sin, half_cos) = (
+                half_sin * turn.half_theta_cos + half_cos * turn.half_theta_sin,
+                half_cos * turn.half_theta_cos - half_sin * turn.half_theta_sin,
+            );
+            (alpha_sin, alpha_cos) = (
+                alpha_sin * turn.alpha_cos + alpha_cos * turn.alpha_sin,
+                alpha_cos * turn.alpha_cos - alpha_sin * turn.alpha_sin,
+            );
+            // g(θ) = (1 − cos θ)/θ, h(θ) = sin θ/θ (eq 6).
+            let (g, h) = if theta.abs() < SERIES_THRESHOLD {
+                let shape = ShapeTerms::at(theta);
+                (shape.g, shape.h)
+            } else {
+                let scale = 2.0 * half_sin / theta;
+                (scale * half_sin, scale * half_cos)
+            };
+            let lg = l * g;
+            let raw = target.alpha_offset + turned;
+            let error_alpha = if !self.wrap_once {
+                wrap_angle(raw)
+            } else if raw > PI {
+                raw - TAU
+            } else if raw <= -PI {
+                raw + TAU
+            } else {
+                raw
+            };
+            let target = &target.state;
+            let state = [
+                lg * alpha_cos,
+                lg * alpha_sin,
+                l * h,
+                theta,
+                target[4] + error_alpha,
+            ];
+            let error = [
+                state[0] - target[0],
+                state[1] - target[1],
+                state[2] - target[2],
+                state[3] - target[3],
+                error_alpha,
+            ];
+            tracking += b[0] * error[0] * error[0]
+                + b[1] * error[1] * error[1]
+                + b[2] * error[2] * error[2]
+                + b[3] * error[3] * error[3]
+                + b[4] * error[4] * error[4];
+            for limit in &self.limits {
+                let v = state[limit.component];
+                worst = worst.max(limit.lower - v).max(v - limit.upper);
+            }
+        }
+        RolloutCost {
+            cost: tracking + increments + self.weights.slack * worst * worst,
+            slack: worst,
+            control_violation,
+        }
+    }
+}
+
+impl SwarmObjective for RolloutObjective {
+    fn dim(&self) -> usize {
+        self.lower.len()
+    }
+
+    fn lower(&self) -> &[f64] {
+        &self.lower
+    }
+
+    fn upper(&self) -> &[f64] {
+        &self.upper
+    }
+
+    fn evaluate(&mut self, x: &[f64], cost: &mut [f64]) {
+        let count = cost.len();
+        for (i, out) in cost.iter_mut().enumerate() {
+            let value = self.rollout(x, count, i);
+            *out = value.cost + self.penalty * value.control_violation;
+        }
+    }
+}
+
+/// The QPSO-NMPC tracking controller: per step, the QPSO swarm minimises the rollout cost of
+/// [`RolloutObjective`] and the first increment is applied, `h(k) = h(k−1) + Δw(k)`.
+#[derive(Debug)]
+pub struct NonlinearController {
+    config: NmpcConfig,
+    geometry: RobotGeometry,
+    period: f64,
+    solver: QpsoSolver,
+    objective: RolloutObjective,
+    previous_control: [f64; CONTROL_DIM],
+    previous_solution: Option<Vec<f64>>,
+}
+
+impl NonlinearController {
+    /// The controller's short name, as used on the command line and in tables.
+    pub const NAME: &'static str = "qpso-nmpc";
+
+    /// A controller for a robot of (nominal) `geometry`, sampled every `period` seconds; `seed`
+    /// drives the swarm's random numbers. It starts at rest (`h(−1) = 0`).
+    ///
+    /// # Errors
+    /// The first invalid parameter.
+    pub fn new(
+        config: NmpcConfig,
+        geometry: RobotGeometry,
+        period: f64,
+        seed: u64,
+    ) -> Result<Self, CoreError> {
+        config.validate()?;
+        geometry.validate()?;
+        check_range("period", period, 1e-5, 1.0)?;
+        Ok(Self {
+            solver: QpsoSolver::new(config.qpso, seed),
+            objective: RolloutObjective::default(),
+            config,
+            geometry,
+            period,
+            previous_control: [0.0; CONTROL_DIM],
+            previous_solution: None,
+        })
+    }
+
+    /// The configuration.
+    #[must_use]
+    pub fn config(&self) -> &NmpcConfig {
+        &self.config
+    }
+
+    /// The control applied at the previous step, rad/s.
+    #[must_use]
+    pub fn previous_control(&self) -> [f64; CONTROL_DIM] {
+        self.previous_control
+    }
+
+    /// Sets the control taken as applied at the previous step, rad/s: for a bumpless start from
+    /// a moving robot, and for benchmarks that repeat one step.
+    pub fn set_previous_control(&mut self, control: [f64; CONTROL_DIM]) {
+        self.previous_control = control;
+    }
+
+    /// Builds the step's objective without optimising it (for inspection and tests).
+    ///
+    /// # Errors
+    /// [`CoreError::NonFinite`] for a non-finite measurement, previous control or reference
+    /// state over the horizon.
+    pub fn objective(
+        &mut self,
+        measured: &[f64; STATE_DIM],
+        reference: &ReferenceWindow<'_>,
+    ) -> Result<&RolloutObjective, CoreError> {
+        check_finite("measured state", measured)?;
+        check_finite("previous control", &self.previous_control)?;
+        for j in 1..=self.config.horizon.prediction {
+            check_finite("reference state", &reference.at(j).state)?;
+        }
+        self.objective.prepare(
+            &self.config,
+            &self.geometry,
+            self.period,
+            measured,
+            self.previous_control,
+            reference,
+        );
+        Ok(&self.objective)
+    }
+
+    /// One sampling period: the control `h(k)` for the measured state `s(k)` (the same as
+    /// [`TrackingController::step`]). The step's [`Solution`] reports the rollout cost.
+    ///
+    /// # Errors
+    /// [`CoreError::NonFinite`] for bad inputs.
+    pub fn step(
+        &mut self,
+        measured: &[f64; STATE_DIM],
+        reference: &ReferenceWindow<'_>,
+    ) -> Result<ControllerStep, CoreError> {
+        self.objective(measured, reference)?;
+        let warm = self.previous_solution.as_deref();
+        let result = self.solver.minimize(&mut self.objective, warm);
+        let value = self.objective.assess(&result.position)?;
+        let bounds = &self.config.bounds;
+        let mut control = [0.0; CONTROL_DIM];
+        for c in 0..CONTROL_DIM {
+            control[c] = (self.previous_control[c] + result.position[c])
+                .clamp(bounds.control_min[c], bounds.control_max[c]);
+        }
+        self.previous_control = control;
+        match &mut self.previous_solution {
+            Some(previous) => previous.clone_from(&result.position),
+            None => self.previous_solution = Some(result.position.clone()),
+        }
+        let solution = Solution {
+            increments: result.position,
+            slack: value.slack,
+            cost: value.cost,
+            iterations: u32::try_from(result.iterations).unwrap_or(u32::MAX),
+            evaluations: u32::try_from(result.evaluations).unwrap_or(u32::MAX),
+        };
+        Ok(ControllerStep { control, solution })
+    }
+}
+
+impl TrackingController for NonlinearController {
+    fn step(
+        &mut self,
+        measured: &[f64; STATE_DIM],
+        reference: &ReferenceWindow<'_>,
+    ) -> Result<ControllerStep, CoreError> {
+        NonlinearController::step(self, measured, reference)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[cfg(target_family = "wasm")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    use super::*;
+    use crate::controller::{Controller, ControllerConfig};
+    use crate::kinematics::{JointState, tip_position};
+    use crate::solver::SwarmSettings;
+    use crate::trajectory::{Reference, ReferenceTrajectory, Task};
+
+    fn circle() -> ReferenceTrajectory {
+        ReferenceTrajectory::sample(&Task::Circle, &RobotGeometry::default(), 0.05, 8.0)
+            .expect("circle")
+    }
+
+    fn controller(config: NmpcConfig) -> NonlinearController {
+        NonlinearController::new(config, RobotGeometry::default(), 0.05, 0).expect("valid")
+    }
+
+    #[test]
+    fn defaults_are_table_1_and_the_budget_of_qpso_mpc() {
+        let config = NmpcConfig::default();
+        assert_eq!(config.horizon, Horizon::default());
+        assert_eq!((config.horizon.prediction, config.horizon.control), (20, 1));
+        assert_eq!(config.weights, Weights::default());
+        assert_eq!(config.bounds, Bounds::default());
+        assert_eq!(config.qpso, QpsoSettings::default());
+        assert_eq!(
+            (config.qpso.swarm.particles, config.qpso.swarm.iterations),
+            (50, 50)
+        );
+        let linear = ControllerConfig::qpso_mpc();
+        assert_eq!(
+            (linear.horizon, linear.weights, linear.bounds),
+            (config.horizon, config.weights, config.bounds)
+        );
+        assert!(config.validate().is_ok());
+    }
+
+    #[test]
+    fn configuration_round_trips_and_rejects_unknown_fields() {
+        let config = NmpcConfig {
+            horizon: Horizon {
+                prediction: 10,
+                control: 2,
+            },
+            ..NmpcConfig::default()
+        };
+        let json = serde_json::to_string(&config).expect("serialise");
+        let back: NmpcConfig = serde_json::from_str(&json).expect("deserialise");
+        assert_eq!(back, config);
+        let partial: NmpcConfig =
+            serde_json::from_str(r#"{"qpso": {"particles": 30}}"#).expect("partial");
+        assert_eq!(partial.qpso.swarm.particles, 30);
+        assert_eq!(partial.horizon, Horizon::default());
+        assert!(serde_json::from_str::<NmpcConfig>(r#"{"solver": {}}"#).is_err());
+    }
+
+    #[test]
+    fn invalid_settings_are_refused_by_name() {
+        let bad_horizon = NmpcConfig {
+            horizon: Horizon {
+                prediction: 2,
+                control: 3,
+            },
+            ..NmpcConfig::default()
+        };
+        assert!(matches!(
+            bad_horizon.validate(),
+            Err(CoreError::InvalidHorizon { .. })
+        ));
+        let bad_swarm = NmpcConfig {
+            qpso: QpsoSettings {
+                swarm: SwarmSettings {
+                    particles: 0,
+                    ..SwarmSettings::default()
+                },
+                ..QpsoSettings::default()
+            },
+            ..NmpcConfig::default()
+        };
+        assert!(matches!(
+            bad_swarm.validate(),
+            Err(CoreError::InvalidParameter {
+                name: "swarm.particles",
+                ..
+            })
+        ));
+        let geometry = RobotGeometry::default();
+        assert!(NonlinearController::new(NmpcConfig::default(), geometry, 0.0, 0).is_err());
+        assert!(NonlinearController::new(bad_swarm, geometry, 0.05, 0).is_err());
+    }
+
+    #[test]
+    fn the_box_is_the_linear_mpcs() {
+        let reference = circle();
+        let window = reference.window(3);
+        let measured = reference.samples[3].state;
+        for md in [1, 3] {
+            let horizon = Horizon {
+                prediction: 20,
+                control: md,
+            };
+            let mut nonlinear = controller(NmpcConfig {
+                horizon,
+                ..NmpcConfig::default()
+            });
+            let mut linear = Controller::new(
+                ControllerConfig {
+                    horizon,
+                    ..ControllerConfig::mpc()
+                },
+                RobotGeometry::default(),
+                0.05,
+                0,
+            )
+            .expect("mpc");
+            // Inside the bounds, at a bound, and outside them (the box collapses).
+            for previous in [[0.0, 1.0], [1.8, -3.9], [2.0, 4.0], [2.7, -4.8]] {
+                nonlinear.set_previous_control(previous);
+                linear.set_previous_control(previous);
+                let objective = nonlinear.objective(&measured, &window).expect("finite");
+                let problem = linear.problem(&measured, &window).expect("finite");
+                assert_eq!(objective.lower(), problem.lower.as_slice(), "{previous:?}");
+                assert_eq!(objective.upper(), problem.upper.as_slice(), "{previous:?}");
+                if previous[0].abs() <= 2.0 && previous[1].abs() <= 4.0 {
+                    for d in 0..2 * md {
+                        assert!(objective.lower()[d] <= 0.0 && objective.upper()[d] >= 0.0);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn holding_the_control_of_a_reference_the_robot_is_on_costs_nothing() {
+        // On the circle at rate (0, 1) rad/s, ΔW = 0 keeps the rollout on the reference.
+        let reference = circle();
+        let mut nonlinear = controller(NmpcConfig::default());
+        nonlinear.set_previous_control([0.0, 1.0]);
+        let k = 30;
+        let measured = reference.samples[k].state;
+        let objective = nonlinear
+            .objective(&measured, &reference.window(k))
+            .expect("finite");
+        let at_zero = objective.assess(&[0.0, 0.0]).expect("length");
+        assert!(at_zero.cost < 1e-20, "{at_zero:?}");
+        assert_eq!((at_zero.slack, at_zero.control_violation), (0.0, 0.0));
+        let moved = objective.assess(&[0.1, 0.0]).expect("length");
+        assert!(moved.cost > 1.0, "{moved:?}");
+        assert!(matches!(
+            objective.assess(&[0.0; 3]),
+            Err(CoreError::DimensionMismatch {
+                expected: 2,
+                got: 3,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn the_slack_is_the_worst_predicted_theta_overshoot() {
+        let geometry = RobotGeometry::default();
+        let mut config = NmpcConfig::default();
+        config.bounds.state_max[3] = Some(1.05);
+        let refs: Vec<Reference> = (0..30)
+            .map(|_| {
+                let p = tip_position(&geometry, JointState::new(1.0, 0.5));
+                Reference {
+                    state: [p.x, p.y, p.z, 1.0, 0.5],
+                    control: [0.0, 0.0],
+                }
+            })
+            .collect();
+        let window = ReferenceWindow::new(&refs, 0).expect("non-empty");
+        let mut nonlinear = controller(config);
+        nonlinear.set_previous_control([0.1, 0.0]);
+        let objective = nonlinear
+            .objective(&refs[0].state, &window)
+            .expect("finite");
+        // θ̇ = 0.1 + 0.2 for 20 steps of 0.05 s: θ ends at 1.3, 0.25 above the bound.
+        let value = objective.assess(&[0.2, 0.0]).expect("length");
+        assert!((value.slack - 0.25).abs() < 1e-12, "{value:?}");
+        let below = objective.assess(&[-0.1, 0.0]).expect("length");
+        assert_eq!(below.slack, 0.0);
+    }
+
+    #[test]
+    fn later_control_bounds_are_penalised_not_boxed() {
+        let reference = circle();
+        let mut nonlinear = controller(NmpcConfig {
+            horizon: Horizon {
+                prediction: 6,
+                control: 3,
+            },
+            ..NmpcConfig::default()
+        });
+        nonlinear.set_previous_control([1.7, 1.0]);
+        let objective = nonlinear
+            .objective(&reference.samples[5].state, &reference.window(5))
+            .expect("finite");
+        assert!((objective.upper()[0] - 0.3).abs() < 1e-12);
+        // Three increments of +0.3 reach θ̇ = 2.3 at the second step, 2.6 at the third.
+        let over = objective
+            .assess(&[0.3, 0.0, 0.3, 0.0, 0.3, 0.0])
+            .expect("length");
+        assert!(
+            (over.control_violation - (0.09 + 0.36)).abs() < 1e-12,
+            "{over:?}"
+        );
+        let within = objective
+            .assess(&[0.3, 0.0, 0.0, 0.0, -0.3, 0.0])
+            .expect("length");
+        assert_eq!(within.control_violation, 0.0);
+    }
+
+    #[test]
+    fn non_finite_inputs_are_named() {
+        let reference = circle();
+        let mut nonlinear = controller(NmpcConfig::default());
+        let mut measured = reference.samples[0].state;
+        measured[4] = f64::NAN;
+        assert!(matches!(
+            nonlinear.step(&measured, &reference.window(0)),
+            Err(CoreError::NonFinite {
+                what: "measured state",
+                index: 4
+            })
+        ));
+        nonlinear.set_previous_control([f64::INFINITY, 0.0]);
+        assert!(matches!(
+            nonlinear.step(&reference.samples[0].state, &reference.window(0)),
+            Err(CoreError::NonFinite {
+                what: "previous control",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn a_step_applies_the_first_increment_and_reports_the_rollout_cost() {
+        let reference = circle();
+        let mut nonlinear = controller(NmpcConfig::default());
+        nonlinear.set_previous_control([0.3, 0.8]);
+        let measured = reference.samples[0].state;
+        let step = nonlinear
+            .step(&measured, &reference.window(0))
+            .expect("step");
+        let dw = &step.solution.increments;
+        assert_eq!(dw.len(), 2);
+        assert_eq!(step.control, [0.3 + dw[0], 0.8 + dw[1]]);
+        assert_eq!(nonlinear.previous_control(), step.control);
+        assert_eq!(step.solution.evaluations, 50 * 51);
+        // The reported cost is the objective's at the chosen ΔW, and no worse than holding.
+        nonlinear.set_previous_control([0.3, 0.8]);
+        let objective = nonlinear
+            .objective(&measured, &reference.window(0))
+            .expect("finite");
+        let value = objective.assess(dw).expect("length");
+        assert_eq!(value.cost, step.solution.cost);
+        assert_eq!(value.slack, step.solution.slack);
+        assert!(value.cost <= objective.assess(&[0.0, 0.0]).expect("length").cost);
+    }
+}
