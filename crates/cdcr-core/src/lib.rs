@@ -10,7 +10,8 @@
 //!
 //! [`kinematics`] (eqs 1–10, 12, 29) → [`trajectory`] (eqs 30–33) → [`model`] (eqs 11–19) →
 //! [`cost`] (eqs 20–25) → [`solver`] (exact QP; PSO; QPSO, eqs 26–28) → [`controller`] →
-//! [`plant`] (the simulated robot).
+//! [`plant`] (the simulated rig: servos, cables, IMU) ← [`estimate`] (what the controller
+//! measures of it: the paper's EKF, an orientation–encoder fusion).
 //!
 //! ## Conventions
 //!
@@ -33,6 +34,7 @@
 pub mod controller;
 pub mod cost;
 pub mod error;
+pub mod estimate;
 pub mod kinematics;
 pub mod model;
 pub mod plant;

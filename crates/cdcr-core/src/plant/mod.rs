@@ -1,12 +1,26 @@
 //! The simulated robot that a controller drives.
 //!
-//! [`IdealPlant`] is the robot exactly as the controller models it: the joint state integrates
-//! the commanded rates and the tip follows the PCC kinematics, measured without noise. It is the
-//! reference against which richer plants (servo lag, cable hysteresis, model mismatch, IMU
-//! estimation) are compared.
+//! - [`IdealPlant`] is the robot exactly as the controller models it: the joint state
+//!   integrates the commanded rates and the tip follows the PCC kinematics, measured without
+//!   noise. It is the reference against which the richer plant is compared.
+//! - [`SimulatedPlant`] is the rig at cable level: servos in position mode with lag and a speed
+//!   limit, cables with play and slack, a true geometry that differs from the nominal one, a
+//!   slow drift, an IMU and encoders, and a state estimator ([`crate::estimate`]), configured by
+//!   a [`PlantConfig`] (presets `ideal` and `lab`).
 
-use crate::kinematics::{JointState, RobotGeometry, tip_position};
+pub mod actuation;
+pub mod config;
+pub mod imu;
+pub mod noise;
+pub mod simulated;
+
+use crate::kinematics::{JointState, RobotGeometry, cable_length_changes, tip_position};
 use crate::model::STATE_DIM;
+
+pub use config::{
+    CableConfig, DisturbanceConfig, ImuConfig, MismatchConfig, PlantConfig, ServoConfig,
+};
+pub use simulated::SimulatedPlant;
 
 /// A simulated robot advanced one sampling period at a time.
 pub trait Plant {
@@ -16,6 +30,16 @@ pub trait Plant {
     fn state(&self) -> [f64; STATE_DIM];
     /// The state as the controller measures it.
     fn measurement(&self) -> [f64; STATE_DIM];
+    /// The true cable length changes `Δl_i` at the end disk, cm (eq 2's sign: positive is a
+    /// longer path, on the outside of the bend): the shape the cables hold, whatever the
+    /// servos did to get there.
+    fn cable_lengths(&self) -> [f64; 4];
+    /// The servos' spool positions, as cable length paid out since the straight start, cm. On a
+    /// rig with play, slack or stretch they differ from [`cable_lengths`](Self::cable_lengths);
+    /// by default they are the same.
+    fn servo_positions(&self) -> [f64; 4] {
+        self.cable_lengths()
+    }
 }
 
 /// The kinematic model itself, integrated exactly over each period (the rates are constant over
@@ -62,5 +86,10 @@ impl Plant for IdealPlant {
 
     fn measurement(&self) -> [f64; STATE_DIM] {
         self.state()
+    }
+
+    /// Eq 2 at the joint state.
+    fn cable_lengths(&self) -> [f64; 4] {
+        cable_length_changes(&self.geometry, self.joint)
     }
 }
