@@ -23,28 +23,46 @@ pub struct BenchArgs {
 /// Runs each controller on each task and reports the controller-step time.
 pub fn bench(args: &BenchArgs) -> Result<String, Failure> {
     if args.repeat == 0 || args.repeat > 100 {
-        return Err(Failure::input(format!("--repeat must be between 1 and 100, got {}", args.repeat)));
+        return Err(Failure::input(format!(
+            "--repeat must be between 1 and 100, got {}",
+            args.repeat
+        )));
     }
     let plant_config = plant(&args.plant)?;
     let mut out = String::new();
-    let _ = writeln!(out, "Controller step time (linearise, predict, build the cost, solve), µs: median / p99 over every step of {} run(s), `{}` plant, one thread.\n", args.repeat, args.plant);
+    let _ = writeln!(
+        out,
+        "Controller step time (linearise, predict, build the cost, solve), µs: median / p99 over every step of {} run(s), `{}` plant, one thread.\n",
+        args.repeat, args.plant
+    );
     let _ = write!(out, "| controller |");
     for task in Task::BUILT_IN {
         let _ = write!(out, " {} |", task.name());
     }
     let _ = writeln!(out, "\n|---|---|---|---|---|---|");
     for name in ControllerSpec::NAMES {
-        let spec = ControllerSpec::from_name(name).ok_or_else(|| Failure::runtime("unknown controller"))?;
+        let spec = ControllerSpec::from_name(name)
+            .ok_or_else(|| Failure::runtime("unknown controller"))?;
         let _ = write!(out, "| {name} |");
         for task in Task::BUILT_IN {
             let mut times = Vec::new();
             for seed in 0..args.repeat {
-                let config = ExperimentConfig::paper(task.clone(), spec.clone(), plant_config.clone(), u64::from(seed));
-                let (log, _) = experiment::run(&config, &mut wall_clock()).map_err(|e| Failure::runtime(e.to_string()))?;
+                let config = ExperimentConfig::paper(
+                    task.clone(),
+                    spec.clone(),
+                    plant_config.clone(),
+                    u64::from(seed),
+                );
+                let (log, _) = experiment::run(&config, &mut wall_clock())
+                    .map_err(|e| Failure::runtime(e.to_string()))?;
                 times.extend(log.records.iter().map(|r| r.solver_time * 1e6));
             }
             times.sort_by(f64::total_cmp);
-            #[allow(clippy::cast_precision_loss, clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+            #[allow(
+                clippy::cast_precision_loss,
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss
+            )]
             let at = |q: f64| times[(((times.len() - 1) as f64) * q).round() as usize];
             let _ = write!(out, " {:.1} / {:.1} |", at(0.5), at(0.99));
         }

@@ -1,6 +1,8 @@
 //! `cdcr fk` and `cdcr ik`.
 
-use cdcr_core::kinematics::{JointState, RobotGeometry, inverse_kinematics, reach_error, tip_position};
+use cdcr_core::kinematics::{
+    JointState, RobotGeometry, inverse_kinematics, reach_error, tip_position,
+};
 use cdcr_core::nalgebra::Vector3;
 use clap::Args;
 use serde_json::json;
@@ -17,7 +19,7 @@ pub struct FkArgs {
     #[arg(long, allow_negative_numbers = true)]
     alpha: f64,
     /// Backbone length l, cm.
-    #[arg(long, default_value_t = RobotGeometry::default().length)]
+    #[arg(long, default_value_t = RobotGeometry::default().length, allow_negative_numbers = true)]
     length: f64,
 }
 
@@ -34,17 +36,28 @@ pub struct IkArgs {
     #[arg(long, allow_negative_numbers = true)]
     z: f64,
     /// Backbone length l, cm.
-    #[arg(long, default_value_t = RobotGeometry::default().length)]
+    #[arg(long, default_value_t = RobotGeometry::default().length, allow_negative_numbers = true)]
     length: f64,
 }
 
 fn finite(name: &str, value: f64) -> Result<f64, Failure> {
-    if value.is_finite() { Ok(value) } else { Err(Failure::input(format!("--{name} must be a finite number, got {value}"))) }
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(Failure::input(format!(
+            "--{name} must be a finite number, got {value}"
+        )))
+    }
 }
 
 fn geometry(length: f64) -> Result<RobotGeometry, Failure> {
-    let geometry = RobotGeometry { length: finite("length", length)?, ..RobotGeometry::default() };
-    geometry.validate().map_err(|e| Failure::input(e.to_string()))?;
+    let geometry = RobotGeometry {
+        length: finite("length", length)?,
+        ..RobotGeometry::default()
+    };
+    geometry
+        .validate()
+        .map_err(|e| Failure::input(e.to_string()))?;
     Ok(geometry)
 }
 
@@ -52,7 +65,10 @@ fn geometry(length: f64) -> Result<RobotGeometry, Failure> {
 pub fn fk(args: &FkArgs) -> Result<String, Failure> {
     let joint = JointState::new(finite("theta", args.theta)?, finite("alpha", args.alpha)?);
     if joint.theta < 0.0 {
-        return Err(Failure::input(format!("--theta must be ≥ 0 (bend the other way with α + π), got {}", joint.theta)));
+        return Err(Failure::input(format!(
+            "--theta must be ≥ 0 (bend the other way with α + π), got {}",
+            joint.theta
+        )));
     }
     let p = tip_position(&geometry(args.length)?, joint);
     Ok(json!({ "x": p.x, "y": p.y, "z": p.z }).to_string())
@@ -60,7 +76,11 @@ pub fn fk(args: &FkArgs) -> Result<String, Failure> {
 
 /// Inverse kinematics from a position (θ = 2·atan2(ρ, z), α = atan2(y, x)).
 pub fn ik(args: &IkArgs) -> Result<String, Failure> {
-    let p = Vector3::new(finite("x", args.x)?, finite("y", args.y)?, finite("z", args.z)?);
+    let p = Vector3::new(
+        finite("x", args.x)?,
+        finite("y", args.y)?,
+        finite("z", args.z)?,
+    );
     let geometry = geometry(args.length)?;
     let off = reach_error(&geometry, &p);
     if off > 1e-6 * geometry.length {

@@ -6,6 +6,8 @@
 //! cdcr run --task T --controller C [--plant P] …     one experiment's metrics, JSON
 //! cdcr table [--plant P] [--seeds K]                 the paper's Table 2 beside ours, Markdown
 //! cdcr bench                                         time per controller step, Markdown
+//! cdcr share --config FILE                           the experiment as a URL query
+//! cdcr replay 'URL'                                  run a shared experiment, JSON metrics
 //! ```
 //!
 //! Bad input gets a one-line error naming the problem and exit code 2.
@@ -40,6 +42,10 @@ enum Command {
     Table(table::TableArgs),
     /// Prints the time per controller step for each controller and task.
     Bench(bench::BenchArgs),
+    /// Prints the URL query that shares an experiment (from a JSON configuration).
+    Share(run::ShareArgs),
+    /// Runs a shared experiment from its URL (or query) and prints its metrics as JSON.
+    Replay(run::ReplayArgs),
 }
 
 /// A failure to report: a one-line message and the exit code.
@@ -54,12 +60,18 @@ pub struct Failure {
 impl Failure {
     /// Bad input (exit code 2).
     pub fn input(message: impl Into<String>) -> Self {
-        Self { message: message.into(), code: 2 }
+        Self {
+            message: message.into(),
+            code: 2,
+        }
     }
 
     /// A failure while running (exit code 1).
     pub fn runtime(message: impl Into<String>) -> Self {
-        Self { message: message.into(), code: 1 }
+        Self {
+            message: message.into(),
+            code: 1,
+        }
     }
 }
 
@@ -78,6 +90,8 @@ fn main() -> ExitCode {
         Command::Run(args) => run::run(&args),
         Command::Table(args) => table::table(&args),
         Command::Bench(args) => bench::bench(&args),
+        Command::Share(args) => run::share(&args),
+        Command::Replay(args) => run::replay(&args),
     };
     match result {
         Ok(output) => {

@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use cdcr_core::experiment::{self, ControllerSpec, ExperimentConfig};
 use cdcr_core::plant::PlantConfig;
+use cdcr_core::share;
 use cdcr_core::trajectory::Task;
 use clap::Args;
 
@@ -51,20 +52,26 @@ pub struct RunArgs {
 /// The task named `name`.
 pub fn task(name: &str) -> Result<Task, Failure> {
     Task::from_name(name).ok_or_else(|| {
-        Failure::input(format!("unknown task '{name}': expected setpoint, circle, cardioid, polyline or spiral"))
+        Failure::input(format!(
+            "unknown task '{name}': expected setpoint, circle, cardioid, polyline or spiral"
+        ))
     })
 }
 
 /// The controller named `name`, at Table 1 settings.
 pub fn controller(name: &str) -> Result<ControllerSpec, Failure> {
     ControllerSpec::from_name(name).ok_or_else(|| {
-        Failure::input(format!("unknown controller '{name}': expected {}", ControllerSpec::NAMES.join(", ")))
+        Failure::input(format!(
+            "unknown controller '{name}': expected {}",
+            ControllerSpec::NAMES.join(", ")
+        ))
     })
 }
 
 /// The plant preset named `name`.
 pub fn plant(name: &str) -> Result<PlantConfig, Failure> {
-    PlantConfig::preset(name).ok_or_else(|| Failure::input(format!("unknown plant '{name}': expected ideal or lab")))
+    PlantConfig::preset(name)
+        .ok_or_else(|| Failure::input(format!("unknown plant '{name}': expected ideal or lab")))
 }
 
 /// The configuration the flags describe.
@@ -73,9 +80,15 @@ pub fn config(args: &RunArgs) -> Result<ExperimentConfig, Failure> {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .map_err(|e| Failure::input(format!("cannot read {}: {e}", path.display())))?;
-            ExperimentConfig::from_json(&text).map_err(|e| Failure::input(format!("{}: {e}", path.display())))?
+            ExperimentConfig::from_json(&text)
+                .map_err(|e| Failure::input(format!("{}: {e}", path.display())))?
         }
-        None => ExperimentConfig::paper(Task::Circle, controller("qpso-mpc")?, PlantConfig::ideal(), 0),
+        None => ExperimentConfig::paper(
+            Task::Circle,
+            controller("qpso-mpc")?,
+            PlantConfig::ideal(),
+            0,
+        ),
     };
     if let Some(name) = &args.task {
         config.task = task(name)?;
@@ -100,7 +113,9 @@ pub fn config(args: &RunArgs) -> Result<ExperimentConfig, Failure> {
     if args.warm_start {
         config.controller.set_warm_start(true);
     }
-    config.validate().map_err(|e| Failure::input(e.to_string()))?;
+    config
+        .validate()
+        .map_err(|e| Failure::input(e.to_string()))?;
     Ok(config)
 }
 
@@ -116,10 +131,50 @@ pub fn run(args: &RunArgs) -> Result<String, Failure> {
     if args.print_config {
         return Ok(config.to_json());
     }
-    let (log, metrics) =
-        experiment::run(&config, &mut wall_clock()).map_err(|e| Failure::runtime(format!("run failed: {e}")))?;
+    let (log, metrics) = experiment::run(&config, &mut wall_clock())
+        .map_err(|e| Failure::runtime(format!("run failed: {e}")))?;
     if let Some(path) = &args.csv {
         std::fs::write(path, log.to_csv(args.csv_timing))
+            .map_err(|e| Failure::runtime(format!("cannot write {}: {e}", path.display())))?;
+    }
+    serde_json::to_string_pretty(&metrics).map_err(|e| Failure::runtime(e.to_string()))
+}
+
+/// Arguments of `cdcr share`.
+#[derive(Args)]
+pub struct ShareArgs {
+    /// Experiment configuration (JSON, as printed by `cdcr run --print-config`).
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+}
+
+/// Arguments of `cdcr replay`.
+#[derive(Args)]
+pub struct ReplayArgs {
+    /// A shared experiment: a whole URL, or its query.
+    url: String,
+    /// Write the step log as CSV.
+    #[arg(long, value_name = "FILE")]
+    csv: Option<PathBuf>,
+}
+
+/// The URL query of a configuration file.
+pub fn share(args: &ShareArgs) -> Result<String, Failure> {
+    let path = &args.config;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| Failure::input(format!("cannot read {}: {e}", path.display())))?;
+    let config = ExperimentConfig::from_json(&text)
+        .map_err(|e| Failure::input(format!("{}: {e}", path.display())))?;
+    Ok(share::to_query(&config))
+}
+
+/// Runs a shared experiment.
+pub fn replay(args: &ReplayArgs) -> Result<String, Failure> {
+    let config = share::from_query(&args.url).map_err(|e| Failure::input(e.to_string()))?;
+    let (log, metrics) = experiment::run(&config, &mut wall_clock())
+        .map_err(|e| Failure::runtime(format!("run failed: {e}")))?;
+    if let Some(path) = &args.csv {
+        std::fs::write(path, log.to_csv(false))
             .map_err(|e| Failure::runtime(format!("cannot write {}: {e}", path.display())))?;
     }
     serde_json::to_string_pretty(&metrics).map_err(|e| Failure::runtime(e.to_string()))

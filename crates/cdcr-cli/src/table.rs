@@ -23,7 +23,11 @@ pub struct TableArgs {
     #[arg(long, default_value_t = 10)]
     seeds: u64,
     /// Controllers, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "qpso-mpc,pso-mpc,mpc,qpso-nmpc")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "qpso-mpc,pso-mpc,mpc,qpso-nmpc"
+    )]
     controllers: Vec<String>,
     /// Start one swarm particle at the previous step's solution.
     #[arg(long)]
@@ -34,7 +38,13 @@ pub struct TableArgs {
 }
 
 /// The tasks of the table, in column order: simulation 2, tasks 1–3, simulation 1.
-const TASKS: [Task; 5] = [Task::Circle, Task::Cardioid, Task::Polyline, Task::Spiral, Task::Setpoint];
+const TASKS: [Task; 5] = [
+    Task::Circle,
+    Task::Cardioid,
+    Task::Polyline,
+    Task::Spiral,
+    Task::Setpoint,
+];
 
 /// Mean and sample standard deviation.
 fn mean_std(values: &[f64]) -> (f64, f64) {
@@ -44,7 +54,11 @@ fn mean_std(values: &[f64]) -> (f64, f64) {
         return (f64::NAN, f64::NAN);
     }
     let mean = values.iter().sum::<f64>() / n;
-    let var = if values.len() > 1 { values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    let var = if values.len() > 1 {
+        values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
     (mean, var.sqrt())
 }
 
@@ -59,7 +73,10 @@ fn cell(values: &[f64], paper: Option<f64>) -> String {
 /// Runs every (controller, task, seed) and prints the tables.
 pub fn table(args: &TableArgs) -> Result<String, Failure> {
     if args.seeds == 0 || args.seeds > 1000 {
-        return Err(Failure::input(format!("--seeds must be between 1 and 1000, got {}", args.seeds)));
+        return Err(Failure::input(format!(
+            "--seeds must be between 1 and 1000, got {}",
+            args.seeds
+        )));
     }
     let plant_config = plant(&args.plant)?;
     let controllers: Vec<ControllerSpec> = args
@@ -75,11 +92,18 @@ pub fn table(args: &TableArgs) -> Result<String, Failure> {
     for (c, spec) in controllers.iter().enumerate() {
         for (t, task) in TASKS.iter().enumerate() {
             for seed in 0..args.seeds {
-                jobs.push((c, t, ExperimentConfig::paper(task.clone(), spec.clone(), plant_config.clone(), seed)));
+                jobs.push((
+                    c,
+                    t,
+                    ExperimentConfig::paper(task.clone(), spec.clone(), plant_config.clone(), seed),
+                ));
             }
         }
     }
-    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from)).clamp(1, 64);
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
+        .clamp(1, 64);
     let progress = ProgressBar::new(jobs.len() as u64);
     progress.set_style(
         ProgressStyle::with_template("{elapsed:>4} [{bar:40}] {pos}/{len} runs {msg}")
@@ -93,8 +117,12 @@ pub fn table(args: &TableArgs) -> Result<String, Failure> {
             scope.spawn(|| {
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some((_, _, config)) = jobs.get(i) else { break };
-                    let outcome = experiment::run(config, &mut wall_clock()).map(|(_, m)| m).map_err(|e| e.to_string());
+                    let Some((_, _, config)) = jobs.get(i) else {
+                        break;
+                    };
+                    let outcome = experiment::run(config, &mut wall_clock())
+                        .map(|(_, m)| m)
+                        .map_err(|e| e.to_string());
                     if let Ok(mut r) = results.lock() {
                         r[i] = Some(outcome);
                     }
@@ -104,10 +132,13 @@ pub fn table(args: &TableArgs) -> Result<String, Failure> {
         }
     });
     progress.finish_and_clear();
-    let results = results.into_inner().map_err(|_| Failure::runtime("a worker thread panicked"))?;
+    let results = results
+        .into_inner()
+        .map_err(|_| Failure::runtime("a worker thread panicked"))?;
 
     // metrics[c][t] = one Metrics per seed.
-    let mut metrics: Vec<Vec<Vec<Metrics>>> = vec![vec![Vec::new(); TASKS.len()]; controllers.len()];
+    let mut metrics: Vec<Vec<Vec<Metrics>>> =
+        vec![vec![Vec::new(); TASKS.len()]; controllers.len()];
     for ((c, t, config), result) in jobs.iter().zip(results) {
         match result {
             Some(Ok(m)) => metrics[*c][*t].push(m),
@@ -136,14 +167,26 @@ pub fn table(args: &TableArgs) -> Result<String, Failure> {
     let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
     for (c, spec) in controllers.iter().enumerate() {
         let name = spec.name();
-        let errors = |t: usize| metrics[c][t].iter().map(|m| m.mean_error_cm).collect::<Vec<_>>();
-        let response: Vec<f64> = metrics[c][0].iter().filter_map(|m| m.response_time_s).collect();
+        let errors = |t: usize| {
+            metrics[c][t]
+                .iter()
+                .map(|m| m.mean_error_cm)
+                .collect::<Vec<_>>()
+        };
+        let response: Vec<f64> = metrics[c][0]
+            .iter()
+            .filter_map(|m| m.response_time_s)
+            .collect();
         let circle = paper::circle(name);
         let table2 = paper::table2(name);
         // Average and std across the three tasks, per seed.
         let (mut averages, mut spreads) = (Vec::new(), Vec::new());
         for s in 0..metrics[c][1].len() {
-            let three = [metrics[c][1][s].mean_error_cm, metrics[c][2][s].mean_error_cm, metrics[c][3][s].mean_error_cm];
+            let three = [
+                metrics[c][1][s].mean_error_cm,
+                metrics[c][2][s].mean_error_cm,
+                metrics[c][3][s].mean_error_cm,
+            ];
             let (m, sd) = mean_std(&three);
             averages.push(m);
             spreads.push(sd);
@@ -160,14 +203,24 @@ pub fn table(args: &TableArgs) -> Result<String, Failure> {
             cell(&spreads, table2.map(|p| p[4])),
         );
     }
-    let _ = writeln!(out, "\nSet-point (simulation 1, θ = 5π/6, α = π/3), same seeds:\n");
-    let _ = writeln!(out, "| controller | response, s | overshoot, % | final error, cm | step time median, µs | step time p99, µs |");
+    let _ = writeln!(
+        out,
+        "\nSet-point (simulation 1, θ = 5π/6, α = π/3), same seeds:\n"
+    );
+    let _ = writeln!(
+        out,
+        "| controller | response, s | overshoot, % | final error, cm | step time median, µs | step time p99, µs |"
+    );
     let _ = writeln!(out, "|---|---|---|---|---|---|");
     for (c, spec) in controllers.iter().enumerate() {
         let set = &metrics[c][4];
-        let pick = |f: &dyn Fn(&Metrics) -> Option<f64>| set.iter().filter_map(f).collect::<Vec<_>>();
+        let pick =
+            |f: &dyn Fn(&Metrics) -> Option<f64>| set.iter().filter_map(f).collect::<Vec<_>>();
         let all: Vec<&Metrics> = metrics[c].iter().flatten().collect();
-        let median = all.iter().map(|m| m.solver_time_median_us).collect::<Vec<_>>();
+        let median = all
+            .iter()
+            .map(|m| m.solver_time_median_us)
+            .collect::<Vec<_>>();
         let p99 = all.iter().map(|m| m.solver_time_p99_us).collect::<Vec<_>>();
         let _ = writeln!(
             out,

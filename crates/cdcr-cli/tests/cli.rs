@@ -4,7 +4,10 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 
 fn cdcr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cdcr")).args(args).output().expect("cdcr runs")
+    Command::new(env!("CARGO_BIN_EXE_cdcr"))
+        .args(args)
+        .output()
+        .expect("cdcr runs")
 }
 
 fn stdout(output: &Output) -> String {
@@ -30,7 +33,10 @@ fn temp(name: &str) -> PathBuf {
 fn assert_bad_input(output: &Output, needle: &str) {
     assert_eq!(output.status.code(), Some(2), "stderr: {}", stderr(output));
     let message = stderr(output);
-    assert!(message.contains(needle), "message {message:?} should name {needle:?}");
+    assert!(
+        message.contains(needle),
+        "message {message:?} should name {needle:?}"
+    );
     assert!(!message.contains("panicked"), "{message}");
 }
 
@@ -47,9 +53,13 @@ fn fk_reproduces_the_paper_check_value() {
 
 #[test]
 fn ik_inverts_fk() {
-    let p = json(&cdcr(&["fk", "--theta", "1.2", "--alpha", "-2.5", "--length", "25"]));
+    let p = json(&cdcr(&[
+        "fk", "--theta", "1.2", "--alpha", "-2.5", "--length", "25",
+    ]));
     let (x, y, z) = (p["x"].to_string(), p["y"].to_string(), p["z"].to_string());
-    let j = json(&cdcr(&["ik", "--x", &x, "--y", &y, "--z", &z, "--length", "25"]));
+    let j = json(&cdcr(&[
+        "ik", "--x", &x, "--y", &y, "--z", &z, "--length", "25",
+    ]));
     assert!((j["theta"].as_f64().expect("θ") - 1.2).abs() < 1e-9);
     assert!((j["alpha"].as_f64().expect("α") + 2.5).abs() < 1e-9);
 }
@@ -57,8 +67,14 @@ fn ik_inverts_fk() {
 #[test]
 fn bad_input_exits_2_with_a_message() {
     assert_bad_input(&cdcr(&["fk", "--theta", "NaN", "--alpha", "0"]), "theta");
-    assert_bad_input(&cdcr(&["fk", "--theta", "1", "--alpha", "0", "--length", "-3"]), "length");
-    assert_bad_input(&cdcr(&["ik", "--x", "40", "--y", "0", "--z", "30"]), "off the surface");
+    assert_bad_input(
+        &cdcr(&["fk", "--theta", "1", "--alpha", "0", "--length", "-3"]),
+        "length",
+    );
+    assert_bad_input(
+        &cdcr(&["ik", "--x", "40", "--y", "0", "--z", "30"]),
+        "off the surface",
+    );
     assert_bad_input(&cdcr(&["run", "--task", "lemniscate"]), "lemniscate");
     assert_bad_input(&cdcr(&["run", "--controller", "lqr"]), "lqr");
     assert_bad_input(&cdcr(&["run", "--plant", "moon"]), "moon");
@@ -70,35 +86,64 @@ fn bad_input_exits_2_with_a_message() {
 
 #[test]
 fn bad_configs_exit_2_naming_the_problem() {
-    let base = stdout(&cdcr(&["run", "--print-config", "--controller", "qpso-mpc"]));
+    let base = stdout(&cdcr(&[
+        "run",
+        "--print-config",
+        "--controller",
+        "qpso-mpc",
+    ]));
     let mut value: serde_json::Value = serde_json::from_str(&base).expect("config JSON");
     value["controller"]["horizon"] = serde_json::json!({ "prediction": 3, "control": 5 });
     let path = temp("md-gt-mq.json");
     std::fs::write(&path, value.to_string()).expect("write");
-    assert_bad_input(&cdcr(&["run", "--config", path.to_str().expect("path")]), "Md = 5");
+    assert_bad_input(
+        &cdcr(&["run", "--config", path.to_str().expect("path")]),
+        "Md = 5",
+    );
 
     let path = temp("malformed.json");
     std::fs::write(&path, "{ \"version\": 1, \"task\": ").expect("write");
-    assert_bad_input(&cdcr(&["run", "--config", path.to_str().expect("path")]), "malformed");
+    assert_bad_input(
+        &cdcr(&["run", "--config", path.to_str().expect("path")]),
+        "malformed",
+    );
 
     let mut value: serde_json::Value = serde_json::from_str(&base).expect("config JSON");
     value["version"] = serde_json::json!(99);
     let path = temp("version.json");
     std::fs::write(&path, value.to_string()).expect("write");
-    assert_bad_input(&cdcr(&["run", "--config", path.to_str().expect("path")]), "version");
+    assert_bad_input(
+        &cdcr(&["run", "--config", path.to_str().expect("path")]),
+        "version",
+    );
 
     let mut value: serde_json::Value = serde_json::from_str(&base).expect("config JSON");
     value["controller"]["solver"]["particles"] = serde_json::json!(1_000_000);
     let path = temp("absurd.json");
     std::fs::write(&path, value.to_string()).expect("write");
-    assert_bad_input(&cdcr(&["run", "--config", path.to_str().expect("path")]), "particles");
+    assert_bad_input(
+        &cdcr(&["run", "--config", path.to_str().expect("path")]),
+        "particles",
+    );
 
-    assert_bad_input(&cdcr(&["run", "--config", "/nonexistent/cdcr.json"]), "cannot read");
+    assert_bad_input(
+        &cdcr(&["run", "--config", "/nonexistent/cdcr.json"]),
+        "cannot read",
+    );
 }
 
 #[test]
 fn a_printed_config_replays_the_same_run() {
-    let args = ["--task", "cardioid", "--controller", "pso-mpc", "--plant", "lab", "--seed", "4"];
+    let args = [
+        "--task",
+        "cardioid",
+        "--controller",
+        "pso-mpc",
+        "--plant",
+        "lab",
+        "--seed",
+        "4",
+    ];
     let direct = json(&cdcr(&[&["run"], &args[..]].concat()));
     let config = stdout(&cdcr(&[&["run", "--print-config"], &args[..]].concat()));
     let path = temp("replay.json");
@@ -113,7 +158,19 @@ fn a_printed_config_replays_the_same_run() {
 fn same_seed_same_csv_bytes_other_seed_other_bytes() {
     let csv = |seed: &str, name: &str| {
         let path = temp(name);
-        let out = cdcr(&["run", "--task", "circle", "--controller", "qpso-mpc", "--plant", "lab", "--seed", seed, "--csv", path.to_str().expect("path")]);
+        let out = cdcr(&[
+            "run",
+            "--task",
+            "circle",
+            "--controller",
+            "qpso-mpc",
+            "--plant",
+            "lab",
+            "--seed",
+            seed,
+            "--csv",
+            path.to_str().expect("path"),
+        ]);
         assert!(out.status.success(), "{}", stderr(&out));
         std::fs::read(&path).expect("csv written")
     };
@@ -128,8 +185,55 @@ fn same_seed_same_csv_bytes_other_seed_other_bytes() {
 
 #[test]
 fn bench_and_table_print_markdown() {
-    let out = cdcr(&["table", "--plant", "ideal", "--seeds", "1", "--controllers", "mpc,qpso-mpc"]);
+    let out = cdcr(&[
+        "table",
+        "--plant",
+        "ideal",
+        "--seeds",
+        "1",
+        "--controllers",
+        "mpc,qpso-mpc",
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
-    assert!(text.contains("| qpso-mpc |") && text.contains("(2.19)"), "{text}");
+    assert!(
+        text.contains("| qpso-mpc |") && text.contains("(2.19)"),
+        "{text}"
+    );
+}
+
+#[test]
+fn share_then_replay_gives_the_same_metrics_as_run() {
+    let args = [
+        "--task",
+        "spiral",
+        "--controller",
+        "qpso-mpc",
+        "--plant",
+        "lab",
+        "--seed",
+        "11",
+    ];
+    let direct = json(&cdcr(&[&["run"], &args[..]].concat()));
+    let config = stdout(&cdcr(&[&["run", "--print-config"], &args[..]].concat()));
+    let path = temp("share.json");
+    std::fs::write(&path, config).expect("write");
+    let query = cdcr(&["share", "--config", path.to_str().expect("path")]);
+    assert!(query.status.success(), "{}", stderr(&query));
+    let query = stdout(&query).trim().to_owned();
+    assert!(
+        query.starts_with("v=1&task=spiral&controller=qpso-mpc&plant=lab&seed=11"),
+        "{query}"
+    );
+    let url = format!("https://cdcr.example/?{query}");
+    let replayed = json(&cdcr(&["replay", &url]));
+    assert_eq!(direct["digest"], replayed["digest"]);
+    assert_bad_input(
+        &cdcr(&[
+            "replay",
+            "https://cdcr.example/?v=1&task=spiral&controller.solver.particles=99999999",
+        ]),
+        "particles",
+    );
+    assert_bad_input(&cdcr(&["replay", "v=7"]), "version");
 }

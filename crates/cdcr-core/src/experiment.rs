@@ -14,7 +14,7 @@ use crate::controller::{Controller, ControllerConfig, TrackingController};
 use crate::cost::check_range;
 use crate::error::CoreError;
 use crate::kinematics::RobotGeometry;
-use crate::model::STATE_DIM;
+use crate::model::{Horizon, STATE_DIM};
 use crate::nmpc::{NmpcConfig, NonlinearController};
 use crate::plant::{Plant, PlantConfig, SimulatedPlant};
 use crate::solver::{PsoSettings, QpSettings, QpsoSettings, SolverConfig};
@@ -79,7 +79,7 @@ impl ControllerSpec {
                 | SolverConfig::Qpso(QpsoSettings { swarm, .. }) => swarm.warm_start = on,
                 SolverConfig::Qp(QpSettings { .. }) => {}
             },
-            ControllerSpec::Nonlinear(c) => c.swarm.swarm.warm_start = on,
+            ControllerSpec::Nonlinear(c) => c.qpso.swarm.warm_start = on,
         }
     }
 
@@ -94,10 +94,28 @@ impl ControllerSpec {
         }
     }
 
-    fn build(&self, geometry: RobotGeometry, period: f64, seed: u64) -> Result<Box<dyn TrackingController>, CoreError> {
+    /// The controller's horizons.
+    #[must_use]
+    pub fn horizon(&self) -> Horizon {
+        match self {
+            ControllerSpec::Linear(c) => c.horizon,
+            ControllerSpec::Nonlinear(c) => c.horizon,
+        }
+    }
+
+    fn build(
+        &self,
+        geometry: RobotGeometry,
+        period: f64,
+        seed: u64,
+    ) -> Result<Box<dyn TrackingController>, CoreError> {
         Ok(match self {
-            ControllerSpec::Linear(c) => Box::new(Controller::new(c.clone(), geometry, period, seed)?),
-            ControllerSpec::Nonlinear(c) => Box::new(NonlinearController::new(c.clone(), geometry, period, seed)?),
+            ControllerSpec::Linear(c) => {
+                Box::new(Controller::new(c.clone(), geometry, period, seed)?)
+            }
+            ControllerSpec::Nonlinear(c) => {
+                Box::new(NonlinearController::new(*c, geometry, period, seed)?)
+            }
         })
     }
 }
@@ -149,11 +167,16 @@ impl ExperimentConfig {
     /// # Errors
     /// [`ConfigError`] naming the problem: malformed JSON, a wrong version, an invalid value.
     pub fn from_json(text: &str) -> Result<Self, ConfigError> {
-        let version: VersionProbe = serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?;
+        let version: VersionProbe =
+            serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?;
         if version.version != Some(CONFIG_VERSION) {
-            return Err(ConfigError::Version { found: version.version, expected: CONFIG_VERSION });
+            return Err(ConfigError::Version {
+                found: version.version,
+                expected: CONFIG_VERSION,
+            });
         }
-        let config: Self = serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?;
+        let config: Self =
+            serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?;
         config.validate().map_err(ConfigError::Invalid)?;
         Ok(config)
     }
@@ -308,10 +331,24 @@ impl RunLog {
         out.push_str(if timing { ",solver_time_us\n" } else { "\n" });
         for (k, r) in self.records.iter().enumerate() {
             let _ = write!(out, "{k},{}", r.time);
-            for v in r.reference.iter().chain(&r.state).chain(&r.estimate).chain(&r.control).chain(&r.cables) {
+            for v in r
+                .reference
+                .iter()
+                .chain(&r.state)
+                .chain(&r.estimate)
+                .chain(&r.control)
+                .chain(&r.cables)
+            {
                 let _ = write!(out, ",{v}");
             }
-            let _ = write!(out, ",{},{},{},{}", r.tracking_error(), r.cost, r.slack, r.iterations);
+            let _ = write!(
+                out,
+                ",{},{},{},{}",
+                r.tracking_error(),
+                r.cost,
+                r.slack,
+                r.iterations
+            );
             if timing {
                 let _ = write!(out, ",{}", r.solver_time * 1e6);
             }
@@ -334,7 +371,14 @@ impl RunLog {
         feed(self.period.to_bits());
         for r in &self.records {
             feed(r.time.to_bits());
-            for v in r.reference.iter().chain(&r.state).chain(&r.estimate).chain(&r.control).chain(&r.cables) {
+            for v in r
+                .reference
+                .iter()
+                .chain(&r.state)
+                .chain(&r.estimate)
+                .chain(&r.control)
+                .chain(&r.cables)
+            {
                 feed(v.to_bits());
             }
             feed(r.cost.to_bits());
@@ -396,7 +440,11 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
     }
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
+    #[allow(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        clippy::cast_precision_loss
+    )]
     let index = libm::round((sorted.len() - 1) as f64 * q) as usize;
     sorted[index.min(sorted.len() - 1)]
 }
@@ -421,11 +469,22 @@ impl Metrics {
         let steady_from = libm::ceil(4.0 / log.period - 1e-9);
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let steady_from = steady_from as usize;
-        let steady = (steady_from < errors.len()).then(|| errors[steady_from..].iter().copied().fold(0.0, f64::max));
+        let steady = (steady_from < errors.len())
+            .then(|| errors[steady_from..].iter().copied().fold(0.0, f64::max));
         let overshoot = matches!(config.task, Task::Setpoint).then(|| {
-            let (start, target) = log.records.first().map_or(([0.0; STATE_DIM], [0.0; STATE_DIM]), |r| (r.state, r.reference));
-            let line = [target[0] - start[0], target[1] - start[1], target[2] - start[2]];
-            let length = libm::sqrt(line[0] * line[0] + line[1] * line[1] + line[2] * line[2]).max(1e-12);
+            let (start, target) = log
+                .records
+                .first()
+                .map_or(([0.0; STATE_DIM], [0.0; STATE_DIM]), |r| {
+                    (r.state, r.reference)
+                });
+            let line = [
+                target[0] - start[0],
+                target[1] - start[1],
+                target[2] - start[2],
+            ];
+            let length =
+                libm::sqrt(line[0] * line[0] + line[1] * line[1] + line[2] * line[2]).max(1e-12);
             let beyond = log
                 .records
                 .iter()
@@ -472,7 +531,10 @@ pub struct Experiment {
 
 impl core::fmt::Debug for Experiment {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("Experiment").field("config", &self.config).field("step", &self.log.records.len()).finish_non_exhaustive()
+        f.debug_struct("Experiment")
+            .field("config", &self.config)
+            .field("step", &self.log.records.len())
+            .finish_non_exhaustive()
     }
 }
 
@@ -483,11 +545,31 @@ impl Experiment {
     /// The first invalid parameter.
     pub fn new(config: ExperimentConfig) -> Result<Self, CoreError> {
         config.validate()?;
-        let reference = ReferenceTrajectory::sample(&config.task, &config.geometry, config.period, config.duration)?;
-        let controller = config.controller.build(config.geometry, config.period, config.controller_seed())?;
+        // The task goes on past the run's end, so the last steps predict the path, not a stop.
+        let lookahead = config.controller.horizon().prediction + 1;
+        let reference = ReferenceTrajectory::sample_with_lookahead(
+            &config.task,
+            &config.geometry,
+            config.period,
+            config.duration,
+            lookahead,
+        )?;
+        let controller =
+            config
+                .controller
+                .build(config.geometry, config.period, config.controller_seed())?;
         let plant = SimulatedPlant::new(&config.plant, config.geometry, config.plant_seed())?;
-        let log = RunLog { period: config.period, records: Vec::with_capacity(reference.steps()) };
-        Ok(Self { config, reference, controller, plant, log })
+        let log = RunLog {
+            period: config.period,
+            records: Vec::with_capacity(reference.steps()),
+        };
+        Ok(Self {
+            config,
+            reference,
+            controller,
+            plant,
+            log,
+        })
     }
 
     /// The configuration.
@@ -537,7 +619,10 @@ impl Experiment {
     ///
     /// # Errors
     /// The controller's error.
-    pub fn step(&mut self, clock: &mut dyn FnMut() -> f64) -> Result<Option<&StepRecord>, CoreError> {
+    pub fn step(
+        &mut self,
+        clock: &mut dyn FnMut() -> f64,
+    ) -> Result<Option<&StepRecord>, CoreError> {
         let k = self.steps_done();
         if k >= self.steps_total() {
             return Ok(None);
@@ -584,7 +669,10 @@ impl Experiment {
 ///
 /// # Errors
 /// An invalid configuration, or a controller error.
-pub fn run(config: &ExperimentConfig, clock: &mut dyn FnMut() -> f64) -> Result<(RunLog, Metrics), CoreError> {
+pub fn run(
+    config: &ExperimentConfig,
+    clock: &mut dyn FnMut() -> f64,
+) -> Result<(RunLog, Metrics), CoreError> {
     let mut experiment = Experiment::new(config.clone())?;
     while !experiment.is_finished() {
         experiment.step(clock)?;

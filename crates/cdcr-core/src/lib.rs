@@ -11,7 +11,9 @@
 //! [`kinematics`] (eqs 1–10, 12, 29) → [`trajectory`] (eqs 30–33) → [`model`] (eqs 11–19) →
 //! [`cost`] (eqs 20–25) → [`solver`] (exact QP; PSO; QPSO, eqs 26–28) → [`controller`] →
 //! [`plant`] (the simulated rig: servos, cables, IMU) ← [`estimate`] (what the controller
-//! measures of it: the paper's EKF, an orientation–encoder fusion).
+//! measures of it: the paper's EKF, an orientation–encoder fusion) → [`experiment`]
+//! (configuration, runner, log, metrics; [`share`] turns an experiment into a URL). Beyond the
+//! paper, [`nmpc`] runs the same QPSO on the nonlinear rollout.
 //!
 //! ## Conventions
 //!
@@ -35,17 +37,19 @@ pub mod controller;
 pub mod cost;
 pub mod error;
 pub mod estimate;
+pub mod experiment;
 pub mod kinematics;
 pub mod model;
 pub mod nmpc;
 pub mod plant;
+pub mod share;
 pub mod solver;
 pub mod trajectory;
 
 pub use controller::{Controller, ControllerConfig, ControllerStep, TrackingController};
-pub use nalgebra;
 pub use error::CoreError;
 pub use kinematics::{JointState, RobotGeometry};
+pub use nalgebra;
 
 // The same tests run natively and, through this, in a headless browser.
 #[cfg(all(test, target_family = "wasm"))]

@@ -54,19 +54,30 @@ pub enum ShareError {
 
 /// Name of a plant preset whose configuration equals `plant`, if any.
 fn preset_name(plant: &PlantConfig) -> Option<&'static str> {
-    ["ideal", "lab"].into_iter().find(|name| PlantConfig::preset(name).as_ref() == Some(plant))
+    ["ideal", "lab"]
+        .into_iter()
+        .find(|name| PlantConfig::preset(name).as_ref() == Some(plant))
 }
 
 /// The base a query's pairs are relative to.
-fn base(task: &str, controller: &str, plant: &str, seed: u64) -> Result<ExperimentConfig, ShareError> {
+fn base(
+    task: &str,
+    controller: &str,
+    plant: &str,
+    seed: u64,
+) -> Result<ExperimentConfig, ShareError> {
     let task = if task == "waypoints" {
-        Task::Waypoints { points: vec![[0.0, 0.0, 30.0], [10.0, 0.0, 27.0]], segment_time: 2.0 }
+        Task::Waypoints {
+            points: vec![[0.0, 0.0, 30.0], [10.0, 0.0, 27.0]],
+            segment_time: 2.0,
+        }
     } else {
         Task::from_name(task).ok_or_else(|| ShareError::Bad(format!("unknown task '{task}'")))?
     };
-    let controller =
-        ControllerSpec::from_name(controller).ok_or_else(|| ShareError::Bad(format!("unknown controller '{controller}'")))?;
-    let plant = PlantConfig::preset(plant).ok_or_else(|| ShareError::Bad(format!("unknown plant '{plant}'")))?;
+    let controller = ControllerSpec::from_name(controller)
+        .ok_or_else(|| ShareError::Bad(format!("unknown controller '{controller}'")))?;
+    let plant = PlantConfig::preset(plant)
+        .ok_or_else(|| ShareError::Bad(format!("unknown plant '{plant}'")))?;
     Ok(ExperimentConfig::paper(task, controller, plant, seed))
 }
 
@@ -76,14 +87,19 @@ pub fn to_query(config: &ExperimentConfig) -> String {
     let plant = preset_name(&config.plant).unwrap_or("lab");
     let task = config.task.name();
     let controller = config.controller.name();
-    let mut out = format!("v={CONFIG_VERSION}&task={task}&controller={controller}&plant={plant}&seed={}", config.seed);
-    if let (Ok(base), Ok(full)) = (base(task, controller, plant, config.seed), serde_json::to_value(config)) {
-        if let Ok(base) = serde_json::to_value(&base) {
-            let mut pairs = Vec::new();
-            diff("", &base, &full, &mut pairs);
-            for (key, value) in pairs {
-                let _ = write!(out, "&{}={}", escape(&key), escape(&value));
-            }
+    let mut out = format!(
+        "v={CONFIG_VERSION}&task={task}&controller={controller}&plant={plant}&seed={}",
+        config.seed
+    );
+    if let (Ok(base), Ok(full)) = (
+        base(task, controller, plant, config.seed),
+        serde_json::to_value(config),
+    ) && let Ok(base) = serde_json::to_value(&base)
+    {
+        let mut pairs = Vec::new();
+        diff("", &base, &full, &mut pairs);
+        for (key, value) in pairs {
+            let _ = write!(out, "&{}={}", escape(&key), escape(&value));
         }
     }
     out
@@ -94,7 +110,11 @@ fn diff(path: &str, base: &Value, full: &Value, out: &mut Vec<(String, String)>)
     match (base, full) {
         (Value::Object(b), Value::Object(f)) => {
             for (key, value) in f {
-                let child = if path.is_empty() { key.clone() } else { format!("{path}.{key}") };
+                let child = if path.is_empty() {
+                    key.clone()
+                } else {
+                    format!("{path}.{key}")
+                };
                 diff(&child, b.get(key).unwrap_or(&Value::Null), value, out);
             }
         }
@@ -107,7 +127,10 @@ fn encode_scalar(value: &Value) -> String {
     match value {
         Value::Null => "null".into(),
         Value::Bool(b) => b.to_string(),
-        Value::Number(n) => n.as_f64().filter(|_| n.is_f64()).map_or_else(|| n.to_string(), |f| format!("{f:?}")),
+        Value::Number(n) => n
+            .as_f64()
+            .filter(|_| n.is_f64())
+            .map_or_else(|| n.to_string(), |f| format!("{f:?}")),
         Value::String(s) => s.clone(),
         other => other.to_string(),
     }
@@ -118,11 +141,22 @@ fn encode_value(value: &Value) -> String {
         Value::Array(items) if items.iter().any(Value::is_array) => items
             .iter()
             .map(|item| match item {
-                Value::Array(inner) => inner.iter().map(encode_scalar).collect::<Vec<_>>().join(",") + ";",
+                Value::Array(inner) => {
+                    inner
+                        .iter()
+                        .map(encode_scalar)
+                        .collect::<Vec<_>>()
+                        .join(",")
+                        + ";"
+                }
                 other => encode_scalar(other) + ";",
             })
             .collect(),
-        Value::Array(items) => items.iter().map(encode_scalar).collect::<Vec<_>>().join(","),
+        Value::Array(items) => items
+            .iter()
+            .map(encode_scalar)
+            .collect::<Vec<_>>()
+            .join(","),
         other => encode_scalar(other),
     }
 }
@@ -147,7 +181,9 @@ fn unescape(text: &str) -> Result<String, ShareError> {
     while i < bytes.len() {
         match bytes[i] {
             b'%' => {
-                let hex = bytes.get(i + 1..i + 3).and_then(|h| core::str::from_utf8(h).ok());
+                let hex = bytes
+                    .get(i + 1..i + 3)
+                    .and_then(|h| core::str::from_utf8(h).ok());
                 let byte = hex
                     .and_then(|h| u8::from_str_radix(h, 16).ok())
                     .ok_or_else(|| ShareError::Bad(format!("bad percent-escape in '{text}'")))?;
@@ -178,9 +214,18 @@ fn parse_scalar(text: &str) -> Result<Value, ShareError> {
             } else if let Ok(i) = text.parse::<i64>() {
                 Value::Number(i.into())
             } else if text.starts_with(|c: char| c.is_ascii_digit() || c == '-' || c == '.') {
-                let f: f64 = text.parse().map_err(|_| ShareError::Bad(format!("'{text}' is not a number")))?;
-                Value::Number(Number::from_f64(f).ok_or_else(|| ShareError::Bad(format!("'{text}' is not finite")))?)
-            } else if text.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') && text.len() <= 64 {
+                let f: f64 = text
+                    .parse()
+                    .map_err(|_| ShareError::Bad(format!("'{text}' is not a number")))?;
+                Value::Number(
+                    Number::from_f64(f)
+                        .ok_or_else(|| ShareError::Bad(format!("'{text}' is not finite")))?,
+                )
+            } else if text
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+                && text.len() <= 64
+            {
                 Value::String(text.to_owned())
             } else {
                 return Err(ShareError::Bad(format!("'{text}' is not a value")));
@@ -194,14 +239,24 @@ fn parse_value(text: &str, shape: Option<&Value>) -> Result<Value, ShareError> {
         let items = text
             .split(';')
             .filter(|s| !s.is_empty())
-            .map(|inner| inner.split(',').map(parse_scalar).collect::<Result<Vec<_>, _>>().map(Value::Array))
+            .map(|inner| {
+                inner
+                    .split(',')
+                    .map(parse_scalar)
+                    .collect::<Result<Vec<_>, _>>()
+                    .map(Value::Array)
+            })
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Value::Array(items))
     } else if text.contains(',') || matches!(shape, Some(Value::Array(_))) {
         if text.is_empty() {
             return Ok(Value::Array(Vec::new()));
         }
-        Ok(Value::Array(text.split(',').map(parse_scalar).collect::<Result<_, _>>()?))
+        Ok(Value::Array(
+            text.split(',')
+                .map(parse_scalar)
+                .collect::<Result<_, _>>()?,
+        ))
     } else {
         parse_scalar(text)
     }
@@ -218,23 +273,44 @@ pub fn from_query(text: &str) -> Result<ExperimentConfig, ShareError> {
         None => text,
     };
     if query.len() > MAX_QUERY_LENGTH {
-        return Err(ShareError::TooLong(format!("{} bytes, at most {MAX_QUERY_LENGTH}", query.len())));
+        return Err(ShareError::TooLong(format!(
+            "{} bytes, at most {MAX_QUERY_LENGTH}",
+            query.len()
+        )));
     }
     let mut pairs = Vec::new();
     for pair in query.split('&').filter(|p| !p.is_empty()) {
         if pairs.len() == MAX_PAIRS {
-            return Err(ShareError::TooLong(format!("more than {MAX_PAIRS} parameters")));
+            return Err(ShareError::TooLong(format!(
+                "more than {MAX_PAIRS} parameters"
+            )));
         }
-        let (key, value) = pair.split_once('=').ok_or_else(|| ShareError::Bad(format!("'{pair}' is not key=value")))?;
-        pairs.push((unescape(key)?, unescape(value)?));
+        let (key, value) = pair
+            .split_once('=')
+            .ok_or_else(|| ShareError::Bad(format!("'{pair}' is not key=value")))?;
+        let key = unescape(key)?;
+        if pairs.iter().any(|(k, _)| *k == key) {
+            return Err(ShareError::Bad(format!("'{key}' is given twice")));
+        }
+        pairs.push((key, unescape(value)?));
     }
-    let take = |name: &str| pairs.iter().find(|(k, _)| k == name).map(|(_, v)| v.clone());
+    let take = |name: &str| {
+        pairs
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.clone())
+    };
     let version = take("v");
     if version.as_deref() != Some(&CONFIG_VERSION.to_string()) {
-        return Err(ShareError::Version { found: version, expected: CONFIG_VERSION });
+        return Err(ShareError::Version {
+            found: version,
+            expected: CONFIG_VERSION,
+        });
     }
     let seed = match take("seed") {
-        Some(s) => s.parse::<u64>().map_err(|_| ShareError::Bad(format!("seed '{s}' is not a whole number")))?,
+        Some(s) => s
+            .parse::<u64>()
+            .map_err(|_| ShareError::Bad(format!("seed '{s}' is not a whole number")))?,
         None => 0,
     };
     let base = base(
@@ -250,7 +326,9 @@ pub fn from_query(text: &str) -> Result<ExperimentConfig, ShareError> {
         }
         let path: Vec<&str> = key.split('.').collect();
         if path.len() > MAX_DEPTH || path.iter().any(|p| p.is_empty() || p.len() > 64) {
-            return Err(ShareError::Bad(format!("'{key}' is not a configuration path")));
+            return Err(ShareError::Bad(format!(
+                "'{key}' is not a configuration path"
+            )));
         }
         set(&mut json, &path, value, key)?;
     }
@@ -269,7 +347,11 @@ fn set(json: &mut Value, path: &[&str], value: &str, key: &str) -> Result<(), Sh
                 *other = Value::Object(Map::new());
                 match other {
                     Value::Object(map) => map,
-                    _ => return Err(ShareError::Bad(format!("'{key}' is not a configuration path"))),
+                    _ => {
+                        return Err(ShareError::Bad(format!(
+                            "'{key}' is not a configuration path"
+                        )));
+                    }
                 }
             }
         };
@@ -298,7 +380,12 @@ mod tests {
                 for plant in ["ideal", "lab"] {
                     let controller = ControllerSpec::from_name(name).expect("known");
                     let plant = PlantConfig::preset(plant).expect("known");
-                    all.push(ExperimentConfig::paper(task.clone(), controller, plant, 12_345));
+                    all.push(ExperimentConfig::paper(
+                        task.clone(),
+                        controller,
+                        plant,
+                        12_345,
+                    ));
                 }
             }
         }
@@ -318,7 +405,10 @@ mod tests {
     #[test]
     fn changed_parameters_travel_and_stay_readable() {
         let mut config = ExperimentConfig::paper(
-            Task::Waypoints { points: vec![[0.0, 0.0, 30.0], [12.5, -3.25, 24.0], [5.0, 5.0, 28.0]], segment_time: 1.5 },
+            Task::Waypoints {
+                points: vec![[0.0, 0.0, 30.0], [12.5, -3.25, 24.0], [5.0, 5.0, 28.0]],
+                segment_time: 1.5,
+            },
             ControllerSpec::from_name("pso-mpc").expect("known"),
             PlantConfig::lab(),
             7,
@@ -351,10 +441,14 @@ mod tests {
             ("", "version"),
             ("v=2&task=circle", "version"),
             (&good.replace("task=setpoint", "task=moonwalk"), "moonwalk"),
-            (&format!("{good}&controller.solver.particles=1000000"), "particles"),
+            (
+                &format!("{good}&controller.solver.particles=1000000"),
+                "particles",
+            ),
             (&format!("{good}&period=-1"), "period"),
             (&format!("{good}&colour=red"), "colour"),
-            (&format!("{good}&seed=abc"), "seed"),
+            (&good.replace("seed=12345", "seed=abc"), "seed"),
+            (&format!("{good}&seed=3"), "twice"),
             (&format!("{good}&period=NaN"), "NaN"),
             (&format!("{good}&period=1e400"), "1e400"),
             (&format!("{good}&a.b.c.d.e.f.g.h.i=1"), "path"),

@@ -197,13 +197,16 @@ impl Task {
     }
 }
 
-/// A task sampled at a fixed period: the references `(s_d(k), h_d(k))` for `k = 0..=steps`.
+/// A task sampled at a fixed period: the references `(s_d(k), h_d(k))` for
+/// `k = 0..=steps + lookahead`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ReferenceTrajectory {
     /// Sampling period `T`, s.
     pub period: f64,
-    /// Samples at `t_k = k·T`; the run has `samples.len() − 1` control steps.
+    /// Samples at `t_k = k·T`: the run's `steps + 1`, then the lookahead.
     pub samples: Vec<Reference>,
+    /// Control steps of the run.
+    steps: usize,
 }
 
 impl ReferenceTrajectory {
@@ -218,6 +221,30 @@ impl ReferenceTrajectory {
         period: f64,
         duration: f64,
     ) -> Result<Self, CoreError> {
+        Self::sample_with_lookahead(task, geometry, period, duration, 0)
+    }
+
+    /// As [`sample`](Self::sample), with `lookahead` more samples past the end of the run: the
+    /// task goes on (the paths are periodic or keep their formula; a set-point and the last
+    /// waypoint hold), so a controller near the end predicts the path, not a stop.
+    ///
+    /// # Errors
+    /// As [`sample`](Self::sample), and for a lookahead over 10 000 samples.
+    pub fn sample_with_lookahead(
+        task: &Task,
+        geometry: &RobotGeometry,
+        period: f64,
+        duration: f64,
+        lookahead: usize,
+    ) -> Result<Self, CoreError> {
+        if lookahead > 10_000 {
+            #[allow(clippy::cast_precision_loss)]
+            return Err(CoreError::InvalidParameter {
+                name: "lookahead",
+                value: lookahead as f64,
+                reason: "at most 10000 samples",
+            });
+        }
         geometry.validate()?;
         task.validate(geometry)?;
         if !(period.is_finite() && period > 0.0 && period <= 1.0) {
@@ -260,8 +287,9 @@ impl ReferenceTrajectory {
             _ => Vec::new(),
         };
 
+        let last = steps + lookahead;
         #[allow(clippy::cast_precision_loss)]
-        let joints: Vec<JointState> = (0..=steps)
+        let joints: Vec<JointState> = (0..=last)
             .map(|k| task.joint_at(k as f64 * period, &waypoints))
             .collect();
         let samples = joints
@@ -270,8 +298,8 @@ impl ReferenceTrajectory {
             .map(|(k, joint)| {
                 let p = tip_position(geometry, *joint);
                 let (before, after, span) = match k {
-                    0 => (joints[0], joints[1.min(steps)], period),
-                    k if k == steps => (joints[k - 1], joints[k], period),
+                    0 => (joints[0], joints[1.min(last)], period),
+                    k if k == last => (joints[k - 1], joints[k], period),
                     k => (joints[k - 1], joints[k + 1], 2.0 * period),
                 };
                 let control = [
@@ -284,13 +312,17 @@ impl ReferenceTrajectory {
                 }
             })
             .collect();
-        Ok(Self { period, samples })
+        Ok(Self {
+            period,
+            samples,
+            steps,
+        })
     }
 
-    /// Number of control steps, `samples.len() − 1`.
+    /// Number of control steps of the run.
     #[must_use]
     pub fn steps(&self) -> usize {
-        self.samples.len() - 1
+        self.steps
     }
 
     /// The window of references the controller sees at step `k`.
@@ -441,6 +473,35 @@ mod tests {
             segment_time: 1.0,
         };
         assert!(ReferenceTrajectory::sample(&one, &g, 0.05, 1.0).is_err());
+    }
+
+    #[test]
+    fn lookahead_continues_the_path_without_changing_the_run() {
+        let g = RobotGeometry::default();
+        for task in Task::BUILT_IN {
+            let plain = sampled(&task);
+            let ahead = ReferenceTrajectory::sample_with_lookahead(
+                &task,
+                &g,
+                task.paper_period(),
+                task.natural_duration(),
+                21,
+            )
+            .expect("valid");
+            assert_eq!(ahead.steps(), plain.steps());
+            assert_eq!(ahead.samples.len(), plain.samples.len() + 21);
+            // Same samples (the controls at the old end differ: central, not one-sided).
+            for (a, b) in ahead.samples.iter().zip(&plain.samples[..plain.steps()]) {
+                assert_eq!(a.state, b.state, "{}", task.name());
+            }
+            for w in ahead.samples.windows(2) {
+                assert!(
+                    (w[1].state[3] - w[0].state[3]).abs() <= 2.0 / 3.0 * ahead.period + 1e-12,
+                    "{}",
+                    task.name()
+                );
+            }
+        }
     }
 
     #[test]

@@ -26,9 +26,15 @@ fn clock() -> f64 {
 /// # Errors
 /// An unknown name.
 #[wasm_bindgen(js_name = paperConfig)]
-pub fn paper_config(task: &str, controller: &str, plant: &str, seed: u64) -> Result<String, JsError> {
+pub fn paper_config(
+    task: &str,
+    controller: &str,
+    plant: &str,
+    seed: u64,
+) -> Result<String, JsError> {
     let task = Task::from_name(task).ok_or_else(|| js(format!("unknown task '{task}'")))?;
-    let controller = ControllerSpec::from_name(controller).ok_or_else(|| js(format!("unknown controller '{controller}'")))?;
+    let controller = ControllerSpec::from_name(controller)
+        .ok_or_else(|| js(format!("unknown controller '{controller}'")))?;
     let plant = PlantConfig::preset(plant).ok_or_else(|| js(format!("unknown plant '{plant}'")))?;
     Ok(ExperimentConfig::paper(task, controller, plant, seed).to_json())
 }
@@ -39,7 +45,9 @@ pub fn paper_config(task: &str, controller: &str, plant: &str, seed: u64) -> Res
 /// An invalid configuration.
 #[wasm_bindgen(js_name = configToQuery)]
 pub fn config_to_query(json: &str) -> Result<String, JsError> {
-    Ok(share::to_query(&ExperimentConfig::from_json(json).map_err(js)?))
+    Ok(share::to_query(
+        &ExperimentConfig::from_json(json).map_err(js)?,
+    ))
 }
 
 /// The JSON configuration of a URL query (or whole URL), validated.
@@ -55,8 +63,13 @@ pub fn query_to_config(query: &str) -> Result<String, JsError> {
 #[wasm_bindgen(js_name = tipPosition)]
 #[must_use]
 pub fn tip_position_js(theta: f64, alpha: f64, length: f64) -> Vec<f64> {
-    let geometry = RobotGeometry { length, ..RobotGeometry::default() };
-    tip_position(&geometry, JointState::new(theta, alpha)).as_slice().to_vec()
+    let geometry = RobotGeometry {
+        length,
+        ..RobotGeometry::default()
+    };
+    tip_position(&geometry, JointState::new(theta, alpha))
+        .as_slice()
+        .to_vec()
 }
 
 /// An experiment, run whole or step by step.
@@ -146,7 +159,12 @@ impl JsExperiment {
     #[wasm_bindgen(js_name = referencePath)]
     #[must_use]
     pub fn reference_path(&self) -> Vec<f64> {
-        self.0.reference().samples.iter().flat_map(|s| s.state).collect()
+        self.0
+            .reference()
+            .samples
+            .iter()
+            .flat_map(|s| s.state)
+            .collect()
     }
 
     /// One column of the log, a number per step. Columns: `time`, `error`, `x`, `y`, `z`,
