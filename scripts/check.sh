@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# The one check script: what CI runs. Formatting, lints, every test, and a WebAssembly build of
-# the core (which must stay free of platform code).
+# The one check script: what CI runs. Formatting, lints, every test natively, a WebAssembly
+# build of the core (which must stay free of platform code), the same tests in headless
+# Chromium, and the browser bundle.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+export PATH="$HOME/.cargo/bin:$PATH"
 
 step() { printf '\n== %s\n' "$*"; }
 
@@ -12,10 +14,20 @@ cargo fmt --all -- --check
 step "cargo clippy --all-targets -D warnings"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 
-step "cargo test (release: the closed-loop and optimality tests run whole experiments)"
+step "cargo test (release: the closed-loop, optimality and parity tests run whole experiments)"
 cargo test --workspace --release --locked
 
 step "cargo build --target wasm32-unknown-unknown (the core)"
 cargo build -p cdcr-core --target wasm32-unknown-unknown --release --locked
+
+# wasm-pack's own downloads are not needed: the driver is Debian's, the bindgen CLI is the
+# pinned one on PATH.
+for crate in crates/cdcr-core crates/cdcr-wasm; do
+  step "wasm-pack test --headless --chrome $crate (the same tests, in Chromium)"
+  (cd "$crate" && wasm-pack test --headless --chrome --chromedriver "$(command -v chromedriver)" --release)
+done
+
+step "browser bundle"
+bash scripts/wasm-bundle.sh
 
 step "all checks passed"

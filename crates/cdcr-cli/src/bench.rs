@@ -3,6 +3,7 @@
 use std::fmt::Write as _;
 
 use cdcr_core::experiment::{self, ControllerSpec, ExperimentConfig};
+use cdcr_core::plant::PlantConfig;
 use cdcr_core::trajectory::Task;
 use clap::Args;
 
@@ -18,6 +19,73 @@ pub struct BenchArgs {
     /// Repetitions of each run (the medians are over all their steps).
     #[arg(long, default_value_t = 3)]
     repeat: u32,
+    /// Print, as JSON, the set the browser benchmark (web/bench/) runs, for a side-by-side
+    /// comparison: step times on the circle and spiral, whole spiral runs.
+    #[arg(long)]
+    json: bool,
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    #[allow(
+        clippy::cast_precision_loss,
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss
+    )]
+    let at = (((sorted.len() - 1) as f64) * q).round() as usize;
+    sorted[at]
+}
+
+/// The browser benchmark's set, natively (web/bench/index.html runs the same).
+fn browser_set(repeat: u32) -> Result<String, Failure> {
+    let mut steps = serde_json::Map::new();
+    for (task, name) in [
+        ("circle", "qpso-mpc"),
+        ("circle", "pso-mpc"),
+        ("circle", "mpc"),
+        ("spiral", "qpso-mpc"),
+    ] {
+        let mut times = Vec::new();
+        for seed in 0..repeat {
+            let config = ExperimentConfig::paper(
+                Task::from_name(task).ok_or_else(|| Failure::runtime("task"))?,
+                ControllerSpec::from_name(name).ok_or_else(|| Failure::runtime("controller"))?,
+                PlantConfig::ideal(),
+                u64::from(seed),
+            );
+            let (log, _) = experiment::run(&config, &mut wall_clock())
+                .map_err(|e| Failure::runtime(e.to_string()))?;
+            times.extend(log.records.iter().map(|r| r.solver_time * 1e6));
+        }
+        times.sort_by(f64::total_cmp);
+        steps.insert(
+            format!("{task}/{name}"),
+            serde_json::json!({ "median_us": quantile(&times, 0.5), "p99_us": quantile(&times, 0.99), "steps": times.len() }),
+        );
+    }
+    let mut runs = serde_json::Map::new();
+    for plant in ["ideal", "lab"] {
+        let mut walls = Vec::new();
+        for seed in 0..repeat {
+            let config = ExperimentConfig::paper(
+                Task::Spiral,
+                ControllerSpec::from_name("qpso-mpc")
+                    .ok_or_else(|| Failure::runtime("controller"))?,
+                PlantConfig::preset(plant).ok_or_else(|| Failure::runtime("plant"))?,
+                u64::from(seed),
+            );
+            let started = std::time::Instant::now();
+            experiment::run(&config, &mut wall_clock())
+                .map_err(|e| Failure::runtime(e.to_string()))?;
+            walls.push(started.elapsed().as_secs_f64() * 1e3);
+        }
+        walls.sort_by(f64::total_cmp);
+        runs.insert(
+            format!("spiral/qpso-mpc/{plant}"),
+            serde_json::json!({ "median_ms": quantile(&walls, 0.5), "max_ms": walls[walls.len() - 1], "steps": 628 }),
+        );
+    }
+    serde_json::to_string_pretty(&serde_json::json!({ "steps": steps, "runs": runs }))
+        .map_err(|e| Failure::runtime(e.to_string()))
 }
 
 /// Runs each controller on each task and reports the controller-step time.
@@ -27,6 +95,9 @@ pub fn bench(args: &BenchArgs) -> Result<String, Failure> {
             "--repeat must be between 1 and 100, got {}",
             args.repeat
         )));
+    }
+    if args.json {
+        return browser_set(args.repeat);
     }
     let plant_config = plant(&args.plant)?;
     let mut out = String::new();

@@ -70,8 +70,12 @@ pub fn controller(name: &str) -> Result<ControllerSpec, Failure> {
 
 /// The plant preset named `name`.
 pub fn plant(name: &str) -> Result<PlantConfig, Failure> {
-    PlantConfig::preset(name)
-        .ok_or_else(|| Failure::input(format!("unknown plant '{name}': expected ideal or lab")))
+    PlantConfig::preset(name).ok_or_else(|| {
+        Failure::input(format!(
+            "unknown plant '{name}': expected {}",
+            PlantConfig::PRESETS.join(", ")
+        ))
+    })
 }
 
 /// The configuration the flags describe.

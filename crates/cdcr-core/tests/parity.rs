@@ -1,0 +1,77 @@
+//! Golden parity: every task × controller, seeded, on the `lab` plant, must give a log whose
+//! digest equals the one recorded in `tests/golden/digests.txt` — natively and, through
+//! `wasm-pack test`, in headless Chromium. Equal to the file on both sides means equal to each
+//! other: the core gives the same bits on every platform.
+//!
+//! After a change that is meant to alter results, re-record natively with
+//! `CDCR_BLESS=1 cargo test --release -p cdcr-core --test parity` and commit the file.
+
+#[cfg(target_family = "wasm")]
+use wasm_bindgen_test::wasm_bindgen_test as test;
+#[cfg(target_family = "wasm")]
+wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
+
+use cdcr_core::experiment::{self, ControllerSpec, ExperimentConfig, no_clock};
+use cdcr_core::plant::PlantConfig;
+use cdcr_core::trajectory::Task;
+
+const GOLDEN: &str = include_str!("golden/digests.txt");
+const SEED: u64 = 7;
+
+fn digests() -> Vec<(String, String, String)> {
+    let mut out = Vec::new();
+    for task in Task::BUILT_IN {
+        for name in ControllerSpec::NAMES {
+            let controller = ControllerSpec::from_name(name).expect("known controller");
+            let config =
+                ExperimentConfig::paper(task.clone(), controller, PlantConfig::lab(), SEED);
+            let (log, _) = experiment::run(&config, &mut no_clock).expect("run");
+            out.push((
+                task.name().to_owned(),
+                name.to_owned(),
+                format!("{:016x}", log.digest()),
+            ));
+        }
+    }
+    out
+}
+
+#[test]
+fn every_task_and_controller_matches_the_recorded_digest() {
+    let computed = digests();
+    #[cfg(not(target_family = "wasm"))]
+    if std::env::var_os("CDCR_BLESS").is_some() {
+        let mut text =
+            String::from("# task controller digest (lab plant, seed 7); see tests/parity.rs\n");
+        for (task, controller, digest) in &computed {
+            text.push_str(&format!("{task} {controller} {digest}\n"));
+        }
+        std::fs::write(
+            concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/digests.txt"),
+            text,
+        )
+        .expect("write golden file");
+        return;
+    }
+    let recorded: Vec<(String, String, String)> = GOLDEN
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| {
+            let mut parts = l.split_whitespace().map(str::to_owned);
+            let mut next = || parts.next().expect("three columns");
+            (next(), next(), next())
+        })
+        .collect();
+    assert_eq!(
+        recorded.len(),
+        computed.len(),
+        "one recorded digest per task × controller"
+    );
+    for (got, want) in computed.iter().zip(&recorded) {
+        assert_eq!(
+            got, want,
+            "digest of {} with {} differs from the recorded one",
+            got.0, got.1
+        );
+    }
+}

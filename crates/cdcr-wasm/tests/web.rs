@@ -1,0 +1,98 @@
+//! The bindings in the browser (`wasm-pack test --headless --chrome crates/cdcr-wasm`): they
+//! build experiments from JSON and URLs, run them, and report what the core reports. (Natively
+//! `JsError` cannot be built, so these run in the browser only.)
+
+#![cfg(target_family = "wasm")]
+
+use wasm_bindgen_test::wasm_bindgen_test as test;
+wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
+
+use cdcr_wasm::{JsExperiment, config_to_query, paper_config, query_to_config, tip_position_js};
+
+const GOLDEN: &str = include_str!("../../cdcr-core/tests/golden/digests.txt");
+
+fn golden(task: &str, controller: &str) -> String {
+    GOLDEN
+        .lines()
+        .find_map(|l| {
+            let parts: Vec<&str> = l.split_whitespace().collect();
+            (parts.len() == 3 && parts[0] == task && parts[1] == controller)
+                .then(|| parts[2].to_owned())
+        })
+        .expect("recorded digest")
+}
+
+#[test]
+fn a_run_from_json_matches_the_native_golden_digest() {
+    let json = paper_config("circle", "qpso-mpc", "lab", 7)
+        .map_err(|_| ())
+        .expect("known names");
+    let mut experiment = JsExperiment::new(&json)
+        .map_err(|_| ())
+        .expect("valid config");
+    assert_eq!(experiment.steps_total(), 125);
+    assert_eq!(experiment.step(10).map_err(|_| ()).expect("steps"), 10);
+    assert_eq!(experiment.steps_done(), 10);
+    assert_eq!(
+        experiment
+            .column("error")
+            .map_err(|_| ())
+            .expect("column")
+            .len(),
+        10
+    );
+    let metrics = experiment.run().map_err(|_| ()).expect("runs");
+    assert!(experiment.finished());
+    assert!(metrics.contains("\"mean_error_cm\""), "{metrics}");
+    assert_eq!(experiment.digest(), golden("circle", "qpso-mpc"));
+    assert_eq!(experiment.state().len(), 5);
+    assert_eq!(experiment.cables().len(), 4);
+    assert_eq!(experiment.reference_path().len() % 5, 0);
+    assert!(experiment.to_csv(false).lines().count() == 126);
+}
+
+#[test]
+fn urls_round_trip_and_replay_the_same_run() {
+    let json = paper_config("spiral", "mpc", "lab", 7)
+        .map_err(|_| ())
+        .expect("known names");
+    let query = config_to_query(&json).map_err(|_| ()).expect("encodes");
+    assert!(
+        query.starts_with("v=1&task=spiral&controller=mpc&plant=lab&seed=7"),
+        "{query}"
+    );
+    assert_eq!(
+        query_to_config(&query).map_err(|_| ()).expect("decodes"),
+        json
+    );
+    let mut replay = JsExperiment::from_query(&format!("https://cdcr.example/#{query}"))
+        .map_err(|_| ())
+        .expect("replays");
+    let _ = replay.run().map_err(|_| ()).expect("runs");
+    assert_eq!(replay.digest(), golden("spiral", "mpc"));
+    assert_eq!(replay.query(), query);
+}
+
+#[test]
+fn bad_input_becomes_an_error_not_a_panic() {
+    assert!(JsExperiment::new("{").is_err());
+    assert!(JsExperiment::from_query("v=1&controller.solver.particles=100000000").is_err());
+    assert!(paper_config("lemniscate", "mpc", "lab", 0).is_err());
+    let json = paper_config("circle", "mpc", "ideal", 0)
+        .map_err(|_| ())
+        .expect("known");
+    let experiment = JsExperiment::new(&json).map_err(|_| ()).expect("valid");
+    assert!(experiment.column("colour").is_err());
+}
+
+#[test]
+fn tip_position_is_the_paper_check_value() {
+    let p = tip_position_js(
+        5.0 * std::f64::consts::PI / 6.0,
+        std::f64::consts::PI / 3.0,
+        30.0,
+    );
+    assert!(
+        (p[0] - 10.69).abs() < 0.01 && (p[1] - 18.52).abs() < 0.01 && (p[2] - 5.73).abs() < 0.01
+    );
+}

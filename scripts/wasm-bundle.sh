@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Builds the browser bundle: cdcr-wasm in the size-tuned `wasm-release` profile, bound by
+# wasm-bindgen (`--target web`) into web/pkg/ (git-ignored). Prints the .wasm size, raw and
+# gzipped.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export PATH="$HOME/.cargo/bin:$PATH"
+cargo build -p cdcr-wasm --target wasm32-unknown-unknown --profile wasm-release --locked
+wasm-bindgen --target web --out-dir web/pkg target/wasm32-unknown-unknown/wasm-release/cdcr_wasm.wasm
+raw=$(wc -c < web/pkg/cdcr_wasm_bg.wasm)
+gz=$(gzip -9 -c web/pkg/cdcr_wasm_bg.wasm | wc -c)
+echo "bundle: web/pkg/cdcr_wasm_bg.wasm $raw bytes raw, $gz bytes gzipped"
