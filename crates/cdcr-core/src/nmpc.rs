@@ -3,25 +3,30 @@
 //!
 //! The decision is the same as the linear MPC's: the control increments
 //! `ΔW = [Δw(k); …; Δw(k+Md−1)]` (2·Md, rad/s) in the same box (the increment bound intersected
-//! with the first step's control bound around `h(k−1)`, see [`cost`](crate::cost)). From the
-//! measured joint state `Θ(k) = (s₃, s₄)` the rollout is
+//! with the first step's control bound around `h(k−1)`, see [`cost`](crate::cost)). So are its
+//! semantics: the increments act on the control error `w̃ = h − h_d` (eqs 17–19), and after `Md`
+//! steps the last error is held, so the predicted control follows the reference's own rates.
+//! From the measured joint state `Θ(k) = (s₃, s₄)` the rollout is
 //!
-//! - `h(k+j) = h(k−1) + Σ_{i≤min(j, Md−1)} Δw(k+i)` (the last control held after `Md`),
+//! - `w̃(k+j) = h(k−1) − h_d(k) + Σ_{i≤min(j, Md−1)} Δw(k+i)` and `h(k+j) = h_d(k+j) + w̃(k+j)`
+//!   (at `j = 0` that is `h(k−1) + Δw(k)`, the control applied),
 //! - `Θ(k+j+1) = Θ(k+j) + T·h(k+j)` (the plant's own integration of the rates),
 //! - `s(k+j) = [p(Θ(k+j)), Θ(k+j)]` with `p` the tip position of the nominal geometry (eq 6),
 //!
 //! and the cost is eq 20 on it:
 //! `F = Σ_{j=1..Mq} ‖s(k+j) − s_d(k+j)‖²_B + Σ_{j<Md} ‖Δw(k+j)‖²_C + ρ·ε²`, the `α` error wrapped
 //! to `(−π, π]` and `ε` the largest violation of the state bounds over the horizon. Control bounds
-//! beyond the first step (`Md > 1`) enter as the penalty `μ·Σ violation²`, as in the linear
-//! swarms. At `ΔW = 0` the rollout holds the previous control (the decision is the increment of
-//! the actual control, not of `w̃ = h − h_d`).
+//! beyond the first step (`1 ≤ j < Md`, the linear MPC's rows) enter on `h_d(k+j) + w̃(k+j)` as
+//! the penalty `μ·Σ violation²`, as in the linear swarms.
 //!
-//! Two consequences of comparing a rollout of the actual control with the reference's states:
-//! with `Md = 1` one control is held over the whole horizon, so where the reference's rates change
-//! within it (the cardioid's and the polyline's corners) the optimum compromises, while the linear
-//! model's `w̃` implicitly follows `h_d`; and past the end of a reference the window holds its
-//! last sample, which the rollout reads as a stop, braking up to a horizon early.
+//! With [`NmpcConfig::reference_feedforward`] off, the rollout instead holds the actual control,
+//! `h(k+j) = h(k−1) + Σ_{i≤min(j, Md−1)} Δw(k+i)`: with `Md = 1` one control over the whole
+//! horizon, so where the reference's rates change within it (the cardioid's and the polyline's
+//! corners) the optimum compromises. The two agree wherever `h_d` is constant over the horizon.
+//!
+//! Past the end of a reference the window holds its last sample, which the rollout reads as a
+//! stop (the reference state halts while its last rate, and so the predicted control, carries
+//! on), braking up to a horizon early.
 //!
 //! ## Speed
 //!
@@ -29,15 +34,21 @@
 //! per control step). Over a stretch of constant control, `θ/2` and `α` advance by the same angle
 //! every step, so their sines and cosines follow by the angle-addition recurrence (four
 //! multiplications and two additions each) from one `libm::sincos` per particle and control
-//! change; the shared start `Θ(k)` costs two more per step of the controller. With the half angle,
-//! `sin θ = 2·sin(θ/2)·cos(θ/2)` and `1 − cos θ = 2·sin²(θ/2)` keep full relative precision, and
-//! below 0.1 rad, where dividing by `θ` would lose it, the shape functions come
-//! from [`ShapeTerms::at`]'s Taylor series. The `α` error is the step's
-//! `wrap(α(k) − α_d(k+j))`, computed once per controller step, plus the rollout's turn
-//! `α(k+j) − α(k)`, brought back to `(−π, π]` by one conditional `±2π` when no rollout in the box
-//! can turn by 2π over the horizon (by [`wrap_angle`] otherwise). The recurrence drifts by about one rounding per
-//! step (≈ 1e-15 over a horizon); every operation runs in a fixed order, so the bits are the same
-//! on every target.
+//! change; the shared start `Θ(k)` costs two more per step of the controller. Following the
+//! reference's rates, a step's turn is `h_d(k+j)`'s followed by `w̃`'s: the first is computed once
+//! per controller step (one `sincos` per angle and horizon step, shared by every particle), the
+//! second once per particle and increment, and where `h_d` changes (at every step, by rounding,
+//! even on the circle; never at a set-point) one more angle addition per changed angle joins them.
+//! With the half angle, `sin θ = 2·sin(θ/2)·cos(θ/2)` and `1 − cos θ = 2·sin²(θ/2)` keep full
+//! relative precision, and below 0.1 rad, where dividing by `θ` would lose it, the shape functions
+//! come from [`ShapeTerms::at`]'s Taylor series. `θ` itself is the path of the reference's rates,
+//! `θ(k) + T·Σ θ̇_d`, computed once per controller step, plus the particle's lag `T·Σ w̃_θ` (`θ(k)`
+//! and `T·Σ θ̇` when holding the actual control). The `α` error is likewise the step's
+//! `wrap(α_path(k+j) − α_d(k+j))`, computed once per controller step, plus the rollout's lag
+//! `T·Σ w̃_α` (its turn `α(k+j) − α(k)` when holding), brought back to `(−π, π]` by one
+//! conditional `±2π` when no rollout in the box can lag by 2π over the horizon (by [`wrap_angle`]
+//! otherwise). The recurrence drifts by about one rounding per step (≈ 1e-15 over a horizon);
+//! every operation runs in a fixed order, so the bits are the same on every target.
 
 use core::f64::consts::{PI, TAU};
 
@@ -53,8 +64,9 @@ use crate::solver::{QpsoSettings, QpsoSolver, Solution};
 use crate::trajectory::ReferenceWindow;
 
 /// Everything that defines a QPSO-NMPC controller. Defaults are Table 1 and `PAPER.md`'s, the
-/// same as QPSO-MPC's: `Mq = 20`, `Md = 1`, `N = 50` particles, 50 iterations.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+/// same as QPSO-MPC's: `Mq = 20`, `Md = 1`, `N = 50` particles, 50 iterations; and the rollout
+/// follows the reference's rates.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NmpcConfig {
     /// `Mq` and `Md`.
@@ -66,6 +78,27 @@ pub struct NmpcConfig {
     /// The swarm's budget and `η` schedule; `swarm.penalty` is the weight `μ` of violated
     /// control bounds beyond the first step.
     pub qpso: QpsoSettings,
+    /// Predict the control as the reference rate plus a held error,
+    /// `h(k+j) = h_d(k+j) + w̃(k+j)`, as the linear error model does (eqs 17–19); `false` holds
+    /// the actual control, `h(k+j) = h(k−1) + Σ Δw`. Default `true`.
+    #[serde(default = "feedforward_by_default")]
+    pub reference_feedforward: bool,
+}
+
+fn feedforward_by_default() -> bool {
+    true
+}
+
+impl Default for NmpcConfig {
+    fn default() -> Self {
+        Self {
+            horizon: Horizon::default(),
+            weights: Weights::default(),
+            bounds: Bounds::default(),
+            qpso: QpsoSettings::default(),
+            reference_feedforward: feedforward_by_default(),
+        }
+    }
 }
 
 impl NmpcConfig {
@@ -93,47 +126,80 @@ pub struct RolloutCost {
     pub control_violation: f64,
 }
 
-/// Where a rollout starts: `θ(k)` and the sines and cosines of `θ(k)/2` and `α(k)` that the
-/// recurrences start from.
+/// The sine and cosine of an angle.
 #[derive(Clone, Copy, Debug, Default)]
-struct RolloutStart {
-    theta: f64,
-    half_theta_sin: f64,
-    half_theta_cos: f64,
-    alpha_sin: f64,
-    alpha_cos: f64,
+struct Rotation {
+    sin: f64,
+    cos: f64,
 }
 
-/// The per-step rotations of a constant control `h` over one period: `T·θ̇/2` and `T·α̇`.
-#[derive(Clone, Copy, Debug)]
+impl Rotation {
+    fn of(angle: f64) -> Self {
+        let (sin, cos) = libm::sincos(angle);
+        Self { sin, cos }
+    }
+
+    /// This angle plus `turn`'s, by angle addition (four multiplications, two additions).
+    #[inline(always)]
+    fn by(self, turn: Self) -> Self {
+        Self {
+            sin: self.sin * turn.cos + self.cos * turn.sin,
+            cos: self.cos * turn.cos - self.sin * turn.sin,
+        }
+    }
+}
+
+/// A joint state of a rollout: `θ` and the sines and cosines of `θ/2` and `α` that the
+/// recurrences and the tip position use.
+#[derive(Clone, Copy, Debug, Default)]
+struct JointAngles {
+    theta: f64,
+    half_theta: Rotation,
+    alpha: Rotation,
+}
+
+/// The per-step rotations of a constant rate `h` over one period: `T·θ̇/2` and `T·α̇`.
+#[derive(Clone, Copy, Debug, Default)]
 struct StepTurn {
-    half_theta_sin: f64,
-    half_theta_cos: f64,
-    alpha_sin: f64,
-    alpha_cos: f64,
+    half_theta: Rotation,
+    alpha: Rotation,
 }
 
 impl StepTurn {
     #[inline(always)]
     fn of(rate: [f64; CONTROL_DIM], period: f64) -> Self {
-        let (half_theta_sin, half_theta_cos) = libm::sincos(0.5 * (period * rate[0]));
-        let (alpha_sin, alpha_cos) = libm::sincos(period * rate[1]);
         Self {
-            half_theta_sin,
-            half_theta_cos,
-            alpha_sin,
-            alpha_cos,
+            half_theta: Rotation::of(0.5 * (period * rate[0])),
+            alpha: Rotation::of(period * rate[1]),
+        }
+    }
+
+    /// This turn followed by `other`.
+    #[inline(always)]
+    fn by(self, other: Self) -> Self {
+        Self {
+            half_theta: self.half_theta.by(other.half_theta),
+            alpha: self.alpha.by(other.alpha),
         }
     }
 }
 
-/// The reference at one step of the horizon.
+/// The reference at one step of the horizon: `targets[j]` is the step from `k+j` to `k+j+1`.
 #[derive(Clone, Copy, Debug)]
 struct StepTarget {
-    /// `s_d(k+j)`.
+    /// `s_d(k+j+1)`.
     state: [f64; STATE_DIM],
-    /// `wrap(α(k) − α_d(k+j))`: the `α` error of the rollout is this plus the rollout's own
-    /// turn `α(k+j) − α(k)`, wrapped again.
+    /// `h_d(k+j)`, the reference rate over the step, rad/s.
+    rate: [f64; CONTROL_DIM],
+    /// The turn of `h_d(k+j)` over the step.
+    reference_turn: StepTurn,
+    /// Whether `h_d(k+j)` differs from `h_d(k+j−1)`, per component (always for `j = 0`).
+    rate_changed: [bool; CONTROL_DIM],
+    /// Where the reference's rates alone take `θ`: `θ(k) + T·Σ_{i≤j} θ̇_d(k+i)` (`θ(k)` when
+    /// the rollout holds the actual control), rad.
+    path_theta: f64,
+    /// `wrap(α_path(k+j+1) − α_d(k+j+1))`, `α_path` the same path as `path_theta`'s: the `α`
+    /// error of the rollout is this plus its own lag behind the path, wrapped again.
     alpha_offset: f64,
 }
 
@@ -158,15 +224,19 @@ pub struct RolloutObjective {
     penalty: f64,
     control_min: [f64; CONTROL_DIM],
     control_max: [f64; CONTROL_DIM],
-    previous_control: [f64; CONTROL_DIM],
+    /// Whether the rollout follows the reference's rates ([`NmpcConfig::reference_feedforward`]).
+    feedforward: bool,
+    /// What the increments act on: `w̃(k−1) = h(k−1) − h_d(k)` when following the reference's
+    /// rates, `h(k−1)` when holding the actual control, rad/s.
+    held: [f64; CONTROL_DIM],
     lower: Vec<f64>,
     upper: Vec<f64>,
-    start: RolloutStart,
-    /// The references for `j = 1..=Mq`.
+    start: JointAngles,
+    /// The references for `j = 0..Mq`.
     targets: Vec<StepTarget>,
     limits: Vec<StateLimit>,
-    /// Whether no rollout in the box turns `α` by 2π or more over the horizon, so that one
-    /// conditional `±2π` wraps every `α` error (else [`wrap_angle`] does).
+    /// Whether no rollout in the box turns `α` by 2π or more away from the path over the
+    /// horizon, so that one conditional `±2π` wraps every `α` error (else [`wrap_angle`] does).
     wrap_once: bool,
 }
 
@@ -183,6 +253,7 @@ impl RolloutObjective {
         reference: &ReferenceWindow<'_>,
     ) {
         let bounds = &config.bounds;
+        let feedforward = config.reference_feedforward;
         self.horizon = config.horizon;
         self.period = period;
         self.length = geometry.length;
@@ -190,7 +261,13 @@ impl RolloutObjective {
         self.penalty = config.qpso.swarm.penalty;
         self.control_min = bounds.control_min;
         self.control_max = bounds.control_max;
-        self.previous_control = previous_control;
+        self.feedforward = feedforward;
+        self.held = if feedforward {
+            let now = reference.at(0).control;
+            [previous_control[0] - now[0], previous_control[1] - now[1]]
+        } else {
+            previous_control
+        };
         increment_box(
             bounds,
             previous_control,
@@ -199,29 +276,41 @@ impl RolloutObjective {
             &mut self.upper,
         );
         let (theta, alpha) = (measured[3], measured[4]);
-        let (half_theta_sin, half_theta_cos) = libm::sincos(0.5 * theta);
-        let (alpha_sin, alpha_cos) = libm::sincos(alpha);
-        self.start = RolloutStart {
+        self.start = JointAngles {
             theta,
-            half_theta_sin,
-            half_theta_cos,
-            alpha_sin,
-            alpha_cos,
+            half_theta: Rotation::of(0.5 * theta),
+            alpha: Rotation::of(alpha),
         };
         self.targets.clear();
-        self.targets
-            .extend((1..=config.horizon.prediction).map(|j| {
-                let state = reference.at(j).state;
-                StepTarget {
-                    state,
-                    alpha_offset: wrap_angle(alpha - state[4]),
-                }
-            }));
-        // |α̇| over the box, and after Md − 1 further increments, bounds the turn of α.
+        let (mut path_theta, mut path_alpha) = (theta, alpha);
+        let mut last_rate = [f64::NAN; CONTROL_DIM];
+        for j in 0..config.horizon.prediction {
+            let rate = reference.at(j).control;
+            let state = reference.at(j + 1).state;
+            let (reference_turn, rate_changed) = if feedforward {
+                path_theta += period * rate[0];
+                path_alpha += period * rate[1];
+                let changed = [rate[0] != last_rate[0], rate[1] != last_rate[1]];
+                last_rate = rate;
+                (StepTurn::of(rate, period), changed)
+            } else {
+                (StepTurn::default(), [false; CONTROL_DIM])
+            };
+            self.targets.push(StepTarget {
+                state,
+                rate,
+                reference_turn,
+                rate_changed,
+                path_theta,
+                alpha_offset: wrap_angle(path_alpha - state[4]),
+            });
+        }
+        // |w̃_α| (or |α̇|) over the box, and after Md − 1 further increments, bounds the lag of
+        // α behind the path.
         let md = config.horizon.control;
-        let first_rate = (previous_control[1] + self.lower[1])
+        let first_rate = (self.held[1] + self.lower[1])
             .abs()
-            .max((previous_control[1] + self.upper[1]).abs());
+            .max((self.held[1] + self.upper[1]).abs());
         #[allow(clippy::cast_precision_loss)]
         let (later, steps) = ((md - 1) as f64, config.horizon.prediction as f64);
         let turn = steps * period * (first_rate + later * bounds.increment_max[1]);
@@ -260,24 +349,93 @@ impl RolloutObjective {
     /// The rollout of particle `i` of a swarm of `count` stored coordinate-major in `x`.
     #[inline(always)]
     fn rollout(&self, x: &[f64], count: usize, i: usize) -> RolloutCost {
-        let (period, l) = (self.period, self.length);
-        let (b, c) = (&self.weights.state, &self.weights.increment);
+        if self.feedforward {
+            self.rollout_on_path(x, count, i)
+        } else {
+            self.rollout_held(x, count, i)
+        }
+    }
+
+    /// The rollout following the reference's rates: `h(k+j) = h_d(k+j) + w̃(k+j)`.
+    #[inline(always)]
+    fn rollout_on_path(&self, x: &[f64], count: usize, i: usize) -> RolloutCost {
+        let period = self.period;
+        let c = &self.weights.increment;
         let md = self.horizon.control;
 
         let first = [x[i], x[count + i]];
-        let mut rate = [
-            self.previous_control[0] + first[0],
-            self.previous_control[1] + first[1],
-        ];
+        // w̃(k) = w̃(k−1) + Δw(k).
+        let mut error = [self.held[0] + first[0], self.held[1] + first[1]];
+        let mut increments = c[0] * first[0] * first[0] + c[1] * first[1] * first[1];
+        let mut control_violation = 0.0;
+        // The turn of w̃ over one period, and the step's whole turn (h_d's, then w̃'s).
+        let mut own = StepTurn::of(error, period);
+        let mut turn = own;
+
+        // Θ(k+j); and the lag T·Σ w̃ behind the path of the reference's rates, in θ and α.
+        let mut at = self.start;
+        let (mut lag_theta, mut lag_alpha) = (0.0, 0.0);
+        let mut tracking = 0.0;
+        let mut worst: f64 = 0.0;
+
+        for (j, target) in self.targets.iter().enumerate() {
+            if j < md {
+                if j > 0 {
+                    // w̃(k+j) = w̃(k+j−1) + Δw(k+j); the bounds of h_d(k+j) + w̃(k+j) as
+                    // penalties.
+                    for d in 0..CONTROL_DIM {
+                        let dw = x[(CONTROL_DIM * j + d) * count + i];
+                        error[d] += dw;
+                        increments += c[d] * dw * dw;
+                        let rate = target.rate[d] + error[d];
+                        let v = (rate - self.control_max[d])
+                            .max(self.control_min[d] - rate)
+                            .max(0.0);
+                        control_violation += v * v;
+                    }
+                    own = StepTurn::of(error, period);
+                }
+                turn = target.reference_turn.by(own);
+            } else {
+                // w̃ is held: the turn changes only where the reference's rate does.
+                if target.rate_changed[0] {
+                    turn.half_theta = target.reference_turn.half_theta.by(own.half_theta);
+                }
+                if target.rate_changed[1] {
+                    turn.alpha = target.reference_turn.alpha.by(own.alpha);
+                }
+            }
+            // Θ(k+j+1) = Θ(k+j) + T·h(k+j), and the angle-addition recurrences alongside.
+            lag_theta += period * error[0];
+            lag_alpha += period * error[1];
+            at.theta = target.path_theta + lag_theta;
+            at.half_theta = at.half_theta.by(turn.half_theta);
+            at.alpha = at.alpha.by(turn.alpha);
+            self.score(target, &at, lag_alpha, &mut tracking, &mut worst);
+        }
+        RolloutCost {
+            cost: tracking + increments + self.weights.slack * worst * worst,
+            slack: worst,
+            control_violation,
+        }
+    }
+
+    /// The rollout holding the actual control: `h(k+j) = h(k−1) + Σ Δw`.
+    #[inline(always)]
+    fn rollout_held(&self, x: &[f64], count: usize, i: usize) -> RolloutCost {
+        let period = self.period;
+        let c = &self.weights.increment;
+        let md = self.horizon.control;
+
+        let first = [x[i], x[count + i]];
+        let mut rate = [self.held[0] + first[0], self.held[1] + first[1]];
         let mut increments = c[0] * first[0] * first[0] + c[1] * first[1] * first[1];
         let mut control_violation = 0.0;
         let mut turn = StepTurn::of(rate, period);
 
-        let s = &self.start;
-        // θ(k+j), and the turn α(k+j) − α(k).
-        let (mut theta, mut turned) = (s.theta, 0.0);
-        let (mut half_sin, mut half_cos) = (s.half_theta_sin, s.half_theta_cos);
-        let (mut alpha_sin, mut alpha_cos) = (s.alpha_sin, s.alpha_cos);
+        // Θ(k+j), and the turn α(k+j) − α(k).
+        let mut at = self.start;
+        let mut turned = 0.0;
         let mut tracking = 0.0;
         let mut worst: f64 = 0.0;
 
@@ -296,64 +454,75 @@ impl RolloutObjective {
                 turn = StepTurn::of(rate, period);
             }
             // Θ(k+j+1) = Θ(k+j) + T·h(k+j), and the angle-addition recurrences alongside.
-            theta += period * rate[0];
+            at.theta += period * rate[0];
             turned += period * rate[1];
-            (half_sin, half_cos) = (
-                half_sin * turn.half_theta_cos + half_cos * turn.half_theta_sin,
-                half_cos * turn.half_theta_cos - half_sin * turn.half_theta_sin,
-            );
-            (alpha_sin, alpha_cos) = (
-                alpha_sin * turn.alpha_cos + alpha_cos * turn.alpha_sin,
-                alpha_cos * turn.alpha_cos - alpha_sin * turn.alpha_sin,
-            );
-            // g(θ) = (1 − cos θ)/θ, h(θ) = sin θ/θ (eq 6).
-            let (g, h) = if theta.abs() < SERIES_THRESHOLD {
-                let shape = ShapeTerms::at(theta);
-                (shape.g, shape.h)
-            } else {
-                let scale = 2.0 * half_sin / theta;
-                (scale * half_sin, scale * half_cos)
-            };
-            let lg = l * g;
-            let raw = target.alpha_offset + turned;
-            let error_alpha = if !self.wrap_once {
-                wrap_angle(raw)
-            } else if raw > PI {
-                raw - TAU
-            } else if raw <= -PI {
-                raw + TAU
-            } else {
-                raw
-            };
-            let target = &target.state;
-            let state = [
-                lg * alpha_cos,
-                lg * alpha_sin,
-                l * h,
-                theta,
-                target[4] + error_alpha,
-            ];
-            let error = [
-                state[0] - target[0],
-                state[1] - target[1],
-                state[2] - target[2],
-                state[3] - target[3],
-                error_alpha,
-            ];
-            tracking += b[0] * error[0] * error[0]
-                + b[1] * error[1] * error[1]
-                + b[2] * error[2] * error[2]
-                + b[3] * error[3] * error[3]
-                + b[4] * error[4] * error[4];
-            for limit in &self.limits {
-                let v = state[limit.component];
-                worst = worst.max(limit.lower - v).max(v - limit.upper);
-            }
+            at.half_theta = at.half_theta.by(turn.half_theta);
+            at.alpha = at.alpha.by(turn.alpha);
+            self.score(target, &at, turned, &mut tracking, &mut worst);
         }
         RolloutCost {
             cost: tracking + increments + self.weights.slack * worst * worst,
             slack: worst,
             control_violation,
+        }
+    }
+
+    /// Adds the weighted squared error of the rollout's state at `at` to `tracking`, and its
+    /// state-bound violations to `worst`; `lag` is the rollout's `α` lag behind the target's
+    /// path, added to its `alpha_offset`.
+    #[inline(always)]
+    fn score(
+        &self,
+        target: &StepTarget,
+        at: &JointAngles,
+        lag: f64,
+        tracking: &mut f64,
+        worst: &mut f64,
+    ) {
+        let (l, b) = (self.length, &self.weights.state);
+        let theta = at.theta;
+        // g(θ) = (1 − cos θ)/θ, h(θ) = sin θ/θ (eq 6).
+        let (g, h) = if theta.abs() < SERIES_THRESHOLD {
+            let shape = ShapeTerms::at(theta);
+            (shape.g, shape.h)
+        } else {
+            let scale = 2.0 * at.half_theta.sin / theta;
+            (scale * at.half_theta.sin, scale * at.half_theta.cos)
+        };
+        let lg = l * g;
+        let raw = target.alpha_offset + lag;
+        let error_alpha = if !self.wrap_once {
+            wrap_angle(raw)
+        } else if raw > PI {
+            raw - TAU
+        } else if raw <= -PI {
+            raw + TAU
+        } else {
+            raw
+        };
+        let target = &target.state;
+        let state = [
+            lg * at.alpha.cos,
+            lg * at.alpha.sin,
+            l * h,
+            theta,
+            target[4] + error_alpha,
+        ];
+        let error = [
+            state[0] - target[0],
+            state[1] - target[1],
+            state[2] - target[2],
+            state[3] - target[3],
+            error_alpha,
+        ];
+        *tracking += b[0] * error[0] * error[0]
+            + b[1] * error[1] * error[1]
+            + b[2] * error[2] * error[2]
+            + b[3] * error[3] * error[3]
+            + b[4] * error[4] * error[4];
+        for limit in &self.limits {
+            let v = state[limit.component];
+            *worst = worst.max(limit.lower - v).max(v - limit.upper);
         }
     }
 }
@@ -443,8 +612,8 @@ impl NonlinearController {
     /// Builds the step's objective without optimising it (for inspection and tests).
     ///
     /// # Errors
-    /// [`CoreError::NonFinite`] for a non-finite measurement, previous control or reference
-    /// state over the horizon.
+    /// [`CoreError::NonFinite`] for a non-finite measurement, previous control, or reference
+    /// state or (when following the reference's rates) control over the horizon.
     pub fn objective(
         &mut self,
         measured: &[f64; STATE_DIM],
@@ -454,6 +623,11 @@ impl NonlinearController {
         check_finite("previous control", &self.previous_control)?;
         for j in 1..=self.config.horizon.prediction {
             check_finite("reference state", &reference.at(j).state)?;
+        }
+        if self.config.reference_feedforward {
+            for j in 0..self.config.horizon.prediction {
+                check_finite("reference control", &reference.at(j).control)?;
+            }
         }
         self.objective.prepare(
             &self.config,
@@ -540,6 +714,7 @@ mod tests {
         assert_eq!(config.weights, Weights::default());
         assert_eq!(config.bounds, Bounds::default());
         assert_eq!(config.qpso, QpsoSettings::default());
+        assert!(config.reference_feedforward);
         assert_eq!(
             (config.qpso.swarm.particles, config.qpso.swarm.iterations),
             (50, 50)
@@ -568,6 +743,14 @@ mod tests {
             serde_json::from_str(r#"{"qpso": {"particles": 30}}"#).expect("partial");
         assert_eq!(partial.qpso.swarm.particles, 30);
         assert_eq!(partial.horizon, Horizon::default());
+        assert!(
+            partial.reference_feedforward,
+            "follows the reference's rates by default"
+        );
+        let held: NmpcConfig =
+            serde_json::from_str(r#"{"reference_feedforward": false}"#).expect("opt-out");
+        assert!(!held.reference_feedforward);
+        assert_eq!(held.horizon, Horizon::default());
         assert!(serde_json::from_str::<NmpcConfig>(r#"{"solver": {}}"#).is_err());
     }
 
@@ -611,13 +794,14 @@ mod tests {
         let reference = circle();
         let window = reference.window(3);
         let measured = reference.samples[3].state;
-        for md in [1, 3] {
+        for (md, reference_feedforward) in [(1, true), (3, true), (1, false), (3, false)] {
             let horizon = Horizon {
                 prediction: 20,
                 control: md,
             };
             let mut nonlinear = controller(NmpcConfig {
                 horizon,
+                reference_feedforward,
                 ..NmpcConfig::default()
             });
             let mut linear = Controller::new(
@@ -671,6 +855,46 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn following_a_reference_whose_rates_change_costs_nothing() {
+        // A reference that is the rollout's own integration of rates that change mid-horizon:
+        // from its first sample, at its first rate, ΔW = 0 stays on it when the rollout follows
+        // the reference's rates, and leaves it when it holds the control.
+        let geometry = RobotGeometry::default();
+        let period = 0.05;
+        let (mut theta, mut alpha) = (0.8, 0.2);
+        let refs: Vec<Reference> = (0..30)
+            .map(|k| {
+                let rate = if k < 10 { [0.3, 1.0] } else { [-0.4, 2.0] };
+                let p = tip_position(&geometry, JointState::new(theta, alpha));
+                let here = Reference {
+                    state: [p.x, p.y, p.z, theta, alpha],
+                    control: rate,
+                };
+                theta += period * rate[0];
+                alpha += period * rate[1];
+                here
+            })
+            .collect();
+        let window = ReferenceWindow::new(&refs, 0).expect("non-empty");
+        for reference_feedforward in [true, false] {
+            let mut nonlinear = controller(NmpcConfig {
+                reference_feedforward,
+                ..NmpcConfig::default()
+            });
+            nonlinear.set_previous_control(refs[0].control);
+            let objective = nonlinear
+                .objective(&refs[0].state, &window)
+                .expect("finite");
+            let at_zero = objective.assess(&[0.0, 0.0]).expect("length");
+            if reference_feedforward {
+                assert!(at_zero.cost < 1e-20, "{at_zero:?}");
+            } else {
+                assert!(at_zero.cost > 1.0, "{at_zero:?}");
+            }
+        }
     }
 
     #[test]

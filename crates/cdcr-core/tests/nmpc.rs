@@ -18,7 +18,10 @@ use cdcr_core::solver::swarm::SwarmObjective;
 use cdcr_core::trajectory::{Reference, ReferenceTrajectory, ReferenceWindow, Task};
 
 /// Eq 20 on the nonlinear rollout, written out step by step with the kinematics' own
-/// `tip_position` and `wrap_angle`, plus the swarm's penalty on later control bounds.
+/// `tip_position` and `wrap_angle`, plus the swarm's penalty on later control bounds. The
+/// increments act on the control error `w̃ = h − h_d` and the control is `h = h_d + w̃`
+/// (eqs 17–19); holding the actual control (`reference_feedforward: false`) is the same with
+/// `h_d = 0`.
 fn scalar_rollout_cost(
     config: &NmpcConfig,
     geometry: &RobotGeometry,
@@ -29,23 +32,36 @@ fn scalar_rollout_cost(
     dw: &[f64],
 ) -> f64 {
     let (w, b) = (&config.weights, &config.bounds);
-    let mut h = previous;
+    let reference_rate = |j: usize| {
+        if config.reference_feedforward {
+            window.at(j).control
+        } else {
+            [0.0; 2]
+        }
+    };
+    // w̃(k−1) = h(k−1) − h_d(k).
+    let now = reference_rate(0);
+    let mut error = [previous[0] - now[0], previous[1] - now[1]];
     let (mut theta, mut alpha) = (measured[3], measured[4]);
     let mut cost = 0.0;
     let mut slack: f64 = 0.0;
     let mut violation = 0.0;
     for j in 0..config.horizon.prediction {
+        let h_d = reference_rate(j);
         if j < config.horizon.control {
             for c in 0..2 {
                 let d = dw[2 * j + c];
-                h[c] += d;
+                error[c] += d;
                 cost += w.increment[c] * d * d;
-                if j > 0 {
-                    let v = (h[c] - b.control_max[c])
-                        .max(b.control_min[c] - h[c])
-                        .max(0.0);
-                    violation += v * v;
-                }
+            }
+        }
+        let h = [h_d[0] + error[0], h_d[1] + error[1]];
+        if j > 0 && j < config.horizon.control {
+            for c in 0..2 {
+                let v = (h[c] - b.control_max[c])
+                    .max(b.control_min[c] - h[c])
+                    .max(0.0);
+                violation += v * v;
             }
         }
         theta += period * h[0];
@@ -73,16 +89,20 @@ fn scalar_rollout_cost(
 }
 
 /// A reference that winds `α` and sweeps `θ` down through 0, so a rollout meets the series
-/// branch, the θ bounds and angle wrapping.
+/// branch, the θ bounds and angle wrapping, at rates that change every step (so that following
+/// them and holding the control differ).
 fn sweeping_reference(geometry: &RobotGeometry) -> Vec<Reference> {
     (0..60)
         .map(|k| {
             let t = 0.05 * f64::from(k);
-            let j = JointState::new(0.3 - 0.4 * t, 1.0 + 2.0 * t);
+            let j = JointState::new(
+                0.3 - 0.4 * t + 0.1 * libm::sin(4.0 * t),
+                1.0 + 2.0 * t + 0.5 * libm::sin(2.0 * t),
+            );
             let p = tip_position(geometry, j);
             Reference {
                 state: [p.x, p.y, p.z, j.theta, j.alpha],
-                control: [-0.4, 2.0],
+                control: [-0.4 + 0.4 * libm::cos(4.0 * t), 2.0 + libm::cos(2.0 * t)],
             }
         })
         .collect()
@@ -90,6 +110,17 @@ fn sweeping_reference(geometry: &RobotGeometry) -> Vec<Reference> {
 
 #[test]
 fn objective_equals_a_scalar_rollout_of_eq_20() {
+    objective_equals_the_scalar_rollout(true);
+}
+
+#[test]
+fn held_control_objective_equals_a_scalar_rollout_of_eq_20() {
+    objective_equals_the_scalar_rollout(false);
+}
+
+/// The swarm objective against [`scalar_rollout_cost`] over random points, the box's corners and
+/// 0, in cases that meet every branch, following the reference's rates or holding the control.
+fn objective_equals_the_scalar_rollout(reference_feedforward: bool) {
     let geometry = RobotGeometry::default();
     let refs = sweeping_reference(&geometry);
     let window = ReferenceWindow::new(&refs, 0).expect("non-empty");
@@ -127,6 +158,15 @@ fn objective_equals_a_scalar_rollout_of_eq_20() {
     ];
     let mut rng = SwarmRng::from_seed(3);
     for (case, (config, theta, alpha, previous)) in cases.iter().enumerate() {
+        let config = &NmpcConfig {
+            reference_feedforward,
+            ..*config
+        };
+        let other = NmpcConfig {
+            reference_feedforward: !reference_feedforward,
+            ..*config
+        };
+        let mut apart: f64 = 0.0;
         let p = tip_position(&geometry, JointState::new(*theta, *alpha));
         let measured = [p.x, p.y, p.z, *theta, *alpha];
         let mut controller =
@@ -169,7 +209,13 @@ fn objective_equals_a_scalar_rollout_of_eq_20() {
             let assessed = objective.assess(point).expect("right length");
             let penalised = assessed.cost + config.qpso.swarm.penalty * assessed.control_violation;
             assert_eq!(penalised.to_bits(), got.to_bits(), "case {case}");
+            let otherwise = scalar_rollout_cost(
+                &other, &geometry, period, &measured, *previous, &window, point,
+            );
+            apart = apart.max((otherwise - want).abs() / want.abs().max(1e-12));
         }
+        // The reference's changing rates make the two rollouts differ.
+        assert!(apart > 1e-3, "case {case}: the semantics agree ({apart:e})");
     }
 }
 
@@ -296,8 +342,8 @@ fn qpso_nmpc_tracks_the_circle_on_the_ideal_robot() {
 #[test]
 fn circle_end_is_read_as_a_stop() {
     // Sampled only over its natural duration, the circle's window holds the end point past
-    // t = 2π: with one constant control over the horizon (Md = 1), the rollout brakes early and
-    // trails the last second of the circle. The linear MPC, which never compares its prediction
+    // t = 2π, and its last rate: the rollout, predicting that rate to carry on (Md = 1, the
+    // error held), brakes early and trails the last second of the circle. The linear MPC, which never compares its prediction
     // with future reference states, does not.
     let reference = sampled(&Task::Circle, 0.0);
     let mut controller = NonlinearController::new(
@@ -312,6 +358,27 @@ fn circle_end_is_read_as_a_stop() {
     let braking = r.controls.last().expect("steps")[1];
     eprintln!("circle ending at its window: final error {last:.3} cm, final α̇ {braking:.3} rad/s");
     assert!(r.errors[100] < 0.05 && last > 1.0 && braking < 0.6);
+}
+
+#[test]
+fn following_the_reference_rates_beats_holding_the_control_on_the_cardioid() {
+    // With Md = 1, one actual control held over the horizon cannot follow the cardioid's turn of
+    // θ̇_d from +2/3 to −2/3 rad/s at t = π: from a horizon before it the optimum compromises and
+    // the error peaks at ≈ 3.6 cm just after it, against ≈ 0.3 cm holding the control error
+    // (elsewhere h_d is constant and the two agree). Measured at seed 1: mean 0.928 cm against
+    // 1.559 cm.
+    let follow = run_nmpc(&Task::Cardioid, 1);
+    let held = run_task(
+        &ControllerChoice::Nonlinear(NmpcConfig {
+            reference_feedforward: false,
+            ..NmpcConfig::default()
+        }),
+        &Task::Cardioid,
+        1,
+    );
+    let (follow, held) = (mean(&follow.errors), mean(&held.errors));
+    eprintln!("cardioid: qpso-nmpc mean {follow:.3} cm following h_d, {held:.3} cm holding h");
+    assert!(follow < 0.7 * held, "{follow} cm against {held} cm");
 }
 
 #[test]
