@@ -241,7 +241,21 @@ impl SwarmObjective for Objective {
         if self.soft.len() > 0 {
             self.worst.clear();
             self.worst.resize(count, 0.0);
-            for r in 0..self.soft.len() {
+            if n == 2 {
+                // Md = 1 (Table 1): each row's value fused into its violation, one pass over
+                // the particles per row. `0.0 + a₀x₀ + a₁x₁` is `row_values`' sum, bit for bit.
+                let (x0, x1) = x.split_at(count);
+                for r in 0..self.soft.len() {
+                    let (a0, a1) = (self.soft.coefficients[2 * r], self.soft.coefficients[2 * r + 1]);
+                    let (mid, half) = (self.soft.mid[r], self.soft.half[r]);
+                    for ((w, &p), &q) in self.worst.iter_mut().zip(x0).zip(x1) {
+                        let v = 0.0 + a0 * p + a1 * q;
+                        let violation = (v - mid).abs() - half;
+                        *w = if violation > *w { violation } else { *w };
+                    }
+                }
+            }
+            for r in (0..self.soft.len()).filter(|_| n != 2) {
                 row_values(&self.soft, r, n, x, &mut self.row_value);
                 let (mid, half) = (self.soft.mid[r], self.soft.half[r]);
                 for (w, &v) in self.worst.iter_mut().zip(&self.row_value) {
