@@ -295,6 +295,16 @@ pub struct StepRecord {
 }
 
 impl StepRecord {
+    /// The record's vectors in CSV column order: reference, state, estimate, control, cables.
+    pub fn vectors(&self) -> impl Iterator<Item = &f64> {
+        self.reference
+            .iter()
+            .chain(&self.state)
+            .chain(&self.estimate)
+            .chain(&self.control)
+            .chain(&self.cables)
+    }
+
     /// Euclidean distance from the tip to the reference position, cm (the paper's error).
     #[must_use]
     pub fn tracking_error(&self) -> f64 {
@@ -331,14 +341,7 @@ impl RunLog {
         out.push_str(if timing { ",solver_time_us\n" } else { "\n" });
         for (k, r) in self.records.iter().enumerate() {
             let _ = write!(out, "{k},{}", r.time);
-            for v in r
-                .reference
-                .iter()
-                .chain(&r.state)
-                .chain(&r.estimate)
-                .chain(&r.control)
-                .chain(&r.cables)
-            {
+            for v in r.vectors() {
                 let _ = write!(out, ",{v}");
             }
             let _ = write!(
@@ -371,14 +374,7 @@ impl RunLog {
         feed(self.period.to_bits());
         for r in &self.records {
             feed(r.time.to_bits());
-            for v in r
-                .reference
-                .iter()
-                .chain(&r.state)
-                .chain(&r.estimate)
-                .chain(&r.control)
-                .chain(&r.cables)
-            {
+            for v in r.vectors() {
                 feed(v.to_bits());
             }
             feed(r.cost.to_bits());

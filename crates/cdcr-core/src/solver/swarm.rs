@@ -246,7 +246,10 @@ impl SwarmObjective for Objective {
                 // the particles per row. `0.0 + a₀x₀ + a₁x₁` is `row_values`' sum, bit for bit.
                 let (x0, x1) = x.split_at(count);
                 for r in 0..self.soft.len() {
-                    let (a0, a1) = (self.soft.coefficients[2 * r], self.soft.coefficients[2 * r + 1]);
+                    let (a0, a1) = (
+                        self.soft.coefficients[2 * r],
+                        self.soft.coefficients[2 * r + 1],
+                    );
                     let (mid, half) = (self.soft.mid[r], self.soft.half[r]);
                     for ((w, &p), &q) in self.worst.iter_mut().zip(x0).zip(x1) {
                         let v = 0.0 + a0 * p + a1 * q;
