@@ -154,6 +154,99 @@ impl RowBlock {
             }
         }
     }
+
+    /// Of rows whose coefficient vectors are positive multiples of one direction `u` (the
+    /// predicted θ of every step, with `Md = 1`), keeps only those whose upper or lower
+    /// violation is the largest somewhere on the box: with `t = u·x`, each side is a line in `t`
+    /// and the rows that never reach the upper envelope of the lines over the box's range of
+    /// `t` never decide `max_r violation_r`. Only for the soft rows, whose violations enter as a
+    /// maximum.
+    fn prune_to_envelope(&mut self, lower: &[f64], upper: &[f64]) {
+        let n = lower.len();
+        let k = self.len();
+        if k < 2 || n == 0 {
+            return;
+        }
+        // Direction and scale of each row: a = scale·u with u's first non-zero entry ±1.
+        let mut scale = vec![0.0; k];
+        let mut direction = vec![0.0; k * n];
+        for r in 0..k {
+            let a = &self.coefficients[r * n..(r + 1) * n];
+            let first = a.iter().copied().find(|v| *v != 0.0).unwrap_or(0.0).abs();
+            scale[r] = first;
+            for d in 0..n {
+                direction[r * n + d] = if first > 0.0 { a[d] / first } else { a[d] };
+            }
+        }
+        let mut keep = vec![true; k];
+        let mut grouped = vec![false; k];
+        for r in 0..k {
+            if grouped[r] || scale[r] == 0.0 {
+                continue;
+            }
+            let u = &direction[r * n..(r + 1) * n];
+            let group: Vec<usize> = (r..k)
+                .filter(|&q| !grouped[q] && scale[q] > 0.0 && direction[q * n..(q + 1) * n] == *u)
+                .collect();
+            for &q in &group {
+                grouped[q] = true;
+            }
+            if group.len() < 2 {
+                continue;
+            }
+            let (mut t_lo, mut t_hi) = (0.0, 0.0);
+            for d in 0..n {
+                let (p, q) = (u[d] * lower[d], u[d] * upper[d]);
+                t_lo += p.min(q);
+                t_hi += p.max(q);
+            }
+            let tolerance = 1e-12 * (1.0 + f64::abs(t_lo) + f64::abs(t_hi));
+            if t_hi - t_lo <= tolerance {
+                continue; // the box is flat along u: nothing to choose between
+            }
+            // Upper side: s·t − (mid + half); lower side: (mid − half) − s·t.
+            let upper_line = |q: usize| (scale[q], -(self.mid[q] + self.half[q]));
+            let lower_line = |q: usize| (-scale[q], self.mid[q] - self.half[q]);
+            let on_envelope = |line: &dyn Fn(usize) -> (f64, f64), q: usize| {
+                let (mq, bq) = line(q);
+                let (mut from, mut to) = (t_lo, t_hi);
+                for &j in &group {
+                    if j == q {
+                        continue;
+                    }
+                    let (mj, bj) = line(j);
+                    let (dm, db) = (mq - mj, bj - bq);
+                    if dm > 0.0 {
+                        from = from.max(db / dm);
+                    } else if dm < 0.0 {
+                        to = to.min(db / dm);
+                    } else if db > 0.0 || (db == 0.0 && j < q) {
+                        return false; // parallel and below, or a duplicate of an earlier row
+                    }
+                }
+                // A line on top over an interval; one that only touches the envelope at a point
+                // shares that value with a neighbour, which is kept.
+                from < to - tolerance
+            };
+            for &q in &group {
+                keep[q] = on_envelope(&upper_line, q) || on_envelope(&lower_line, q);
+            }
+        }
+        let mut slot = 0;
+        for r in 0..k {
+            if keep[r] {
+                for d in 0..n {
+                    self.coefficients[slot * n + d] = self.coefficients[r * n + d];
+                }
+                self.mid[slot] = self.mid[r];
+                self.half[slot] = self.half[r];
+                slot += 1;
+            }
+        }
+        self.coefficients.truncate(slot * n);
+        self.mid.truncate(slot);
+        self.half.truncate(slot);
+    }
 }
 
 /// The objective of one solve, with the rows that can matter inside the box.
@@ -187,6 +280,7 @@ impl Objective {
         self.upper.clone_from(&problem.upper);
         self.soft
             .prepare(&problem.soft, &problem.lower, &problem.upper);
+        self.soft.prune_to_envelope(&problem.lower, &problem.upper);
         self.hard
             .prepare(&problem.hard, &problem.lower, &problem.upper);
     }
@@ -488,6 +582,48 @@ mod tests {
             assert!(
                 (c - expect).abs() <= 1e-12 * expect.abs().max(1.0),
                 "at {p:?}: {c} vs {expect}"
+            );
+        }
+    }
+
+    #[test]
+    fn parallel_rows_off_the_envelope_are_set_aside_without_changing_the_cost() {
+        // Twenty rows t_j = j·x₀ ≤ 1 + 0.9·j/20 (the shape of the predicted-θ rows), on a box
+        // where several can bind: only the envelope's rows stay, and the cost is unchanged.
+        let mut problem = QpProblem {
+            dim: 2,
+            hessian: vec![1.0, 0.0, 0.0, 1.0],
+            linear: vec![-3.0, 0.5],
+            slack_weight: 100.0,
+            lower: vec![-0.5, -0.5],
+            upper: vec![0.5, 0.5],
+            ..QpProblem::default()
+        };
+        for j in 1..=20 {
+            let j = f64::from(j);
+            problem.soft.coefficients.extend([0.05 * j, 0.0]);
+            problem.soft.lower.push(-0.2);
+            problem.soft.upper.push(0.2 + 0.004 * j);
+        }
+        let mut objective = Objective::default();
+        objective.prepare(&problem, 1e6);
+        let (kept, _) = objective.active_rows();
+        assert!(kept < 5, "kept {kept} of 20 rows");
+        let count = 41;
+        let mut x = vec![0.0; 2 * count];
+        for i in 0..count {
+            x[i] = -0.5 + f64::from(u32::try_from(i).expect("small")) * 0.025;
+            x[count + i] = 0.1;
+        }
+        let mut cost = vec![0.0; count];
+        objective.evaluate(&x, &mut cost);
+        for i in 0..count {
+            let expect = problem.cost(&[x[i], x[count + i]]);
+            assert!(
+                (cost[i] - expect).abs() <= 1e-12 * expect.abs().max(1.0),
+                "at x₀ = {}: {} vs {expect}",
+                x[i],
+                cost[i]
             );
         }
     }
