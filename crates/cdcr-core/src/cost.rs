@@ -387,7 +387,9 @@ impl CostBuilder {
         let n = CONTROL_DIM * md;
         let rows = STATE_DIM * mq;
         let gamma = &prediction.gamma;
-        self.free = prediction.free_response(xi);
+        // Ψ·ξ into the reused buffer (no allocation per step once sized).
+        self.free.resize_vertically_mut(rows, 0.0);
+        self.free.gemv(1.0, &prediction.psi, xi, 0.0);
         let free = &self.free;
 
         // B̄·Γ, row-major, reused for H and L.

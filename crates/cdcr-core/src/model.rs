@@ -163,6 +163,8 @@ pub struct Prediction {
     pub psi: DMatrix<f64>,
     /// `Γ`, 5·Mq × 2·Md.
     pub gamma: DMatrix<f64>,
+    /// Scratch: `Q_{m+1}` for `m < Mq`, reused between updates.
+    blocks: Vec<SMatrix<f64, STATE_DIM, CONTROL_DIM>>,
 }
 
 impl Prediction {
@@ -177,6 +179,7 @@ impl Prediction {
             horizon,
             psi: DMatrix::zeros(rows, AUGMENTED_DIM),
             gamma: DMatrix::zeros(rows, CONTROL_DIM * horizon.control),
+            blocks: Vec::with_capacity(horizon.prediction),
         })
     }
 
@@ -190,7 +193,8 @@ impl Prediction {
         let mut power = SMatrix::<f64, STATE_DIM, STATE_DIM>::identity(); // A^(j-1)
         let mut sum = SMatrix::<f64, STATE_DIM, CONTROL_DIM>::zeros(); // Q_(j-1)
         // q[m] = Q_(m+1) = Σ_{i≤m} Aⁱ·B, the Γ block m steps below the diagonal.
-        let mut q = Vec::with_capacity(mq);
+        let q = &mut self.blocks;
+        q.clear();
         for j in 1..=mq {
             sum += power * model.b; // Q_j = Q_(j-1) + A^(j-1)·B
             power = model.a * power; // A^j
