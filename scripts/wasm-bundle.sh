@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 export PATH="$HOME/.cargo/bin:$PATH"
 cargo build -p cdcr-wasm --target wasm32-unknown-unknown --profile wasm-release --locked
-wasm-bindgen --target web --out-dir web/pkg target/wasm32-unknown-unknown/wasm-release/cdcr_wasm.wasm
+wasm-bindgen --target web --out-dir web/pkg "${CARGO_TARGET_DIR:-target}"/wasm32-unknown-unknown/wasm-release/cdcr_wasm.wasm
 raw=$(wc -c < web/pkg/cdcr_wasm_bg.wasm)
 gz=$(gzip -9 -c web/pkg/cdcr_wasm_bg.wasm | wc -c)
 echo "bundle: web/pkg/cdcr_wasm_bg.wasm $raw bytes raw, $gz bytes gzipped"
