@@ -126,10 +126,18 @@ export class RobotView {
     this.resetView();
     this.resize();
     new ResizeObserver(() => this.resize()).observe(canvas);
-    this.renderer.setAnimationLoop(() => { this.controls.update(); this.renderer.render(this.scene, this.camera); });
+    // Render on demand: only frames after a change (orbit, pose, path) are drawn.
+    this.dirty = true;
+    this.controls.addEventListener("change", () => { this.dirty = true; });
+    this.renderer.setAnimationLoop(() => {
+      if (!this.dirty) return;
+      this.dirty = false;
+      this.renderer.render(this.scene, this.camera);
+    });
   }
 
   resize() {
+    this.dirty = true;
     const { clientWidth: w, clientHeight: h } = this.canvas;
     if (!w || !h) return;
     this.renderer.setSize(w, h, false);
@@ -138,6 +146,7 @@ export class RobotView {
   }
 
   resetView() {
+    this.dirty = true;
     this.camera.position.set(45, -55, 40);
     this.controls.target.set(0, 0, 15);
     this.controls.update();
@@ -145,6 +154,7 @@ export class RobotView {
 
   // One robot per controller, the first solid and the others ghosts, in the given colours.
   setRobots(colors) {
+    this.dirty = true;
     for (const r of this.robots) r.dispose(this.scene);
     for (const t of this.traces) { this.scene.remove(t); t.geometry.dispose(); }
     this.robots = colors.map((c, i) => new Robot(this.scene, c, i > 0));
@@ -153,6 +163,7 @@ export class RobotView {
 
   // The reference path (flat [x, y, z, θ, α] per sample) as a dashed line.
   setReference(flat) {
+    this.dirty = true;
     if (this.reference) { this.scene.remove(this.reference); this.reference.geometry.dispose(); }
     const pts = [];
     for (let i = 0; i + 4 < flat.length; i += 5) pts.push(flat[i], flat[i + 1], flat[i + 2]);
@@ -162,6 +173,7 @@ export class RobotView {
 
   // The tip traces, one per robot, from the logged x, y, z columns.
   setTraces(runs, colors) {
+    this.dirty = true;
     for (const t of this.traces) { this.scene.remove(t); t.geometry.dispose(); }
     this.traces = runs.map(({ columns }, i) => {
       const pts = [];
@@ -175,6 +187,7 @@ export class RobotView {
 
   // Shows step `k` of the replay: poses from the log, traces drawn up to k.
   showStep(runs, k) {
+    this.dirty = true;
     runs.forEach(({ columns }, i) => {
       const j = Math.min(k, columns.theta.length - 1);
       if (j >= 0) this.robots[i]?.pose(columns.theta[j], columns.alpha[j]);
@@ -184,6 +197,7 @@ export class RobotView {
 
   // Live poses while the worker runs: states are [x, y, z, θ, α] per robot.
   showStates(states) {
+    this.dirty = true;
     states.forEach((s, i) => this.robots[i]?.pose(s[3], s[4]));
   }
 }

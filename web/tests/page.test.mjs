@@ -1,0 +1,201 @@
+// End-to-end tests of the teaching page in headless Chromium (Debian's, via playwright-core).
+// Needs the bundle in web/pkg/ and node_modules/; run with `npm test` in web/ or
+// `node --test web/tests/` from the repository root. The native comparison uses $CDCR_BIN,
+// else a built cdcr under target*/release, else `cargo run --release`.
+import { test, before, after } from "node:test";
+import assert from "node:assert/strict";
+import { execFileSync } from "node:child_process";
+import { existsSync } from "node:fs";
+import { fileURLToPath } from "node:url";
+import { chromium } from "playwright-core";
+import { serve } from "./serve.mjs";
+
+const repo = fileURLToPath(new URL("../..", import.meta.url));
+let server, browser;
+
+before(async () => {
+  server = await serve();
+  browser = await chromium.launch({
+    executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
+    args: ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"],
+  });
+});
+
+after(async () => {
+  await browser?.close();
+  await server?.close();
+});
+
+// A fresh page at `query`, with its console errors collected, once the page is ready.
+async function open(query = "") {
+  const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
+  const page = await context.newPage();
+  const errors = [];
+  page.on("console", (m) => { if (m.type() === "error") errors.push(m.text()); });
+  page.on("pageerror", (e) => errors.push(String(e)));
+  await page.goto(server.url + query);
+  await page.waitForFunction(() => ["idle", "running", "done", "error"].includes(document.body.dataset.state), null, { timeout: 30_000 });
+  return { page, errors, close: () => context.close() };
+}
+
+const waitDone = (page, timeout = 120_000) =>
+  page.waitForFunction(() => ["done", "error"].includes(document.body.dataset.state), null, { timeout });
+
+// The metrics table as {controller: {metric: raw number}}.
+const metricsOf = (page) => page.evaluate(() => {
+  const out = {};
+  for (const td of document.querySelectorAll("#metrics td[data-metric]")) {
+    (out[td.dataset.controller] ??= {})[td.dataset.metric] = td.dataset.value === "" ? null : Number(td.dataset.value);
+  }
+  return out;
+});
+
+function nativeMetrics(args) {
+  const bin = [process.env.CDCR_BIN, `${repo}target/release/cdcr`, "/work/target-web/release/cdcr"].find((p) => p && existsSync(p));
+  const out = bin
+    ? execFileSync(bin, ["run", ...args], { encoding: "utf8" })
+    : execFileSync("cargo", ["run", "--quiet", "--release", "--bin", "cdcr", "--", "run", ...args], { cwd: repo, encoding: "utf8" });
+  return JSON.parse(out);
+}
+
+test("the page loads with no console errors", async () => {
+  const { page, errors, close } = await open();
+  assert.equal(await page.evaluate(() => document.body.dataset.state), "idle");
+  assert.equal(await page.locator("[role=alert]").isHidden(), true);
+  await page.waitForTimeout(500);
+  assert.deepEqual(errors, []);
+  await close();
+});
+
+test("the 3D canvas is not blank", async () => {
+  const { page, close } = await open();
+  await page.waitForTimeout(300);
+  const png = (await page.locator("#view").screenshot()).toString("base64");
+  // Decode the screenshot in the page and count its distinct colours.
+  const colours = await page.evaluate(async (data) => {
+    const image = new Image();
+    image.src = `data:image/png;base64,${data}`;
+    await image.decode();
+    const canvas = new OffscreenCanvas(image.width, image.height);
+    const ctx = canvas.getContext("2d");
+    ctx.drawImage(image, 0, 0);
+    const pixels = ctx.getImageData(0, 0, image.width, image.height).data;
+    const seen = new Set();
+    for (let i = 0; i < pixels.length; i += 4) seen.add((pixels[i] << 16) | (pixels[i + 1] << 8) | pixels[i + 2]);
+    return seen.size;
+  }, png);
+  assert.ok(colours > 20, `only ${colours} colours in the 3D view`);
+  await close();
+});
+
+test("circle, qpso-mpc, ideal, seed 0 gives the native CLI's mean error", async () => {
+  const native = nativeMetrics(["--task", "circle", "--controller", "qpso-mpc", "--plant", "ideal", "--seed", "0"]);
+  const { page, errors, close } = await open();
+  await page.selectOption("#task", "circle");
+  await page.selectOption("#plant", "ideal");
+  await page.fill("#seed", "0");
+  await page.click("#run");
+  await waitDone(page);
+  const metrics = await metricsOf(page);
+  assert.deepEqual(Object.keys(metrics), ["qpso-mpc"]);
+  const web = metrics["qpso-mpc"];
+  assert.ok(Math.abs(web.mean_error_cm - native.mean_error_cm) <= 1e-9, `${web.mean_error_cm} vs ${native.mean_error_cm}`);
+  assert.ok(Math.abs(web.max_error_cm - native.max_error_cm) <= 1e-9);
+  const shown = await page.textContent('[data-metric="mean_error_cm"][data-controller="qpso-mpc"]');
+  assert.equal(shown, native.mean_error_cm.toFixed(4));
+  const digest = await page.evaluate(() => window.cdcr.runs[0].digest);
+  assert.equal(digest, native.digest);
+  assert.deepEqual(errors, []);
+  await close();
+});
+
+test("a Share URL opened in a fresh page shows identical metrics", async () => {
+  const first = await open();
+  await first.page.selectOption("#task", "cardioid");
+  await first.page.selectOption("#plant", "lab");
+  await first.page.fill("#seed", "3");
+  await first.page.fill("#particles", "30");
+  await first.page.check('input[name=controller][value="mpc"]');
+  await first.page.click("#run");
+  await waitDone(first.page);
+  // Everything but the solver times, which differ from run to run.
+  const tracking = async (page) => {
+    const m = await metricsOf(page);
+    for (const c of Object.values(m)) delete c.solver_time_median_us;
+    return { m, digests: await page.evaluate(() => window.cdcr.runs.map((r) => r.digest)) };
+  };
+  const expected = await tracking(first.page);
+  await first.page.click("#share");
+  const url = await first.page.inputValue("#share-url");
+  assert.match(url, /\?v=1&task=cardioid&controller=qpso-mpc&plant=lab&seed=3.*&compare=mpc$/);
+  await first.close();
+
+  const second = await open(url.slice(url.indexOf("?")));
+  await waitDone(second.page);
+  assert.deepEqual(await tracking(second.page), expected);
+  assert.equal(await second.page.inputValue("#particles"), "30");
+  assert.equal(await second.page.locator("[role=alert]").isHidden(), true);
+  assert.deepEqual(second.errors, []);
+  await second.close();
+});
+
+test("a corrupted URL shows an alert and falls back to defaults", async () => {
+  const { page, close } = await open("?v=1&controller.solver.particles=99999999");
+  const alert = page.locator("[role=alert]");
+  assert.equal(await alert.isVisible(), true);
+  assert.match(await alert.textContent(), /could not be read.*particles/);
+  assert.equal(await page.inputValue("#task"), "circle");
+  assert.equal(await page.inputValue("#particles"), "50");
+  assert.equal(await page.evaluate(() => document.body.dataset.state), "idle");
+  await close();
+  // A hostile compare list and a page-level limit are refused too.
+  const other = await open("?v=1&task=circle&controller=qpso-mpc&plant=ideal&seed=0&compare=<script>");
+  assert.match(await other.page.locator("[role=alert]").textContent(), /could not be read/);
+  await other.close();
+});
+
+test("absurd settings are refused beside the field before running", async () => {
+  const { page, close } = await open();
+  await page.fill("#particles", "2000");
+  await page.fill("#iterations", "100");
+  await page.click("#run");
+  assert.match(await page.textContent("#err-particles"), /per step/);
+  await page.fill("#particles", "2.5");
+  await page.click("#run");
+  assert.match(await page.textContent("#err-particles"), /whole number/);
+  assert.equal(await page.evaluate(() => document.body.dataset.state), "idle");
+  await close();
+});
+
+test("the page stays responsive during a long run", async () => {
+  const { page, close } = await open();
+  await page.selectOption("#task", "spiral");
+  await page.selectOption("#plant", "lab");
+  for (const c of ["pso-mpc", "mpc", "qpso-nmpc"]) await page.check(`input[name=controller][value="${c}"]`);
+  const box = await page.locator("#reset-view").boundingBox();
+  // The page's longest gap between 10 ms timer ticks during the run.
+  await page.evaluate(() => {
+    window.gap = 0;
+    let last = performance.now();
+    window.ticker = setInterval(() => { const now = performance.now(); window.gap = Math.max(window.gap, now - last); last = now; }, 10);
+  });
+  await page.click("#run");
+  await page.waitForFunction(() => document.body.dataset.state === "running" && document.getElementById("progress").value > 0);
+  const latencies = [];
+  for (let i = 0; i < 5; i++) {
+    // Both times on the page's clock: before the click is sent, and when its handler ran. The
+    // click is a real mouse event at the button (no actionability waits).
+    const sent = await page.evaluate(() => performance.now());
+    await page.mouse.click(box.x + box.width / 2, box.y + box.height / 2);
+    const handled = await page.evaluate(() => window.cdcr.clicks.at(-1));
+    latencies.push(handled - sent);
+  }
+  const [state, gap] = await page.evaluate(() => [document.body.dataset.state, window.gap]);
+  assert.equal(state, "running", "the run ended before the clicks were measured");
+  const worst = Math.max(...latencies);
+  assert.ok(worst < 200, `a click took ${worst.toFixed(1)} ms (${latencies.map((l) => l.toFixed(1)).join(", ")})`);
+  assert.ok(gap < 200, `the main thread was blocked for ${gap.toFixed(1)} ms`);
+  console.log(`click latencies ${latencies.map((l) => l.toFixed(1)).join(", ")} ms; longest main-thread gap ${gap.toFixed(1)} ms`);
+  await page.click("#reset");
+  await close();
+});
