@@ -334,7 +334,7 @@ async function main() {
   await init();
   buildForm();
   view = new RobotView($("view"));
-  view.setRobots([COLORS["qpso-mpc"]]);
+  view.warmUp(CONTROLLERS.map((c) => COLORS[c]));
   plots = new Plots({ error: $("plot-error"), theta: $("plot-theta"), alpha: $("plot-alpha"), cables: $("plot-cables"), solver: $("plot-solver") });
 
   for (const box of document.querySelectorAll("input[name=controller]")) {

@@ -99,10 +99,22 @@ function line(points, color, dashed) {
   return l;
 }
 
+// Whether WebGL is rendered in software (a throwaway context's renderer string).
+function isSoftwareGl() {
+  const gl = document.createElement("canvas").getContext("webgl2");
+  if (!gl) return true;
+  const info = gl.getExtension("WEBGL_debug_renderer_info");
+  const name = info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : "";
+  gl.getExtension("WEBGL_lose_context")?.loseContext();
+  return /swiftshader|llvmpipe|software/i.test(name);
+}
+
 export class RobotView {
   constructor(canvas) {
     this.canvas = canvas;
-    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
+    // Software WebGL (SwiftShader, e.g. headless or without a GPU) cannot afford multisampling.
+    this.software = isSoftwareGl();
+    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: !this.software });
     this.renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0xf4f6fa);
@@ -152,6 +164,18 @@ export class RobotView {
     this.controls.update();
   }
 
+  // Compiles the shaders of solid and ghost robots and paths up front (software GL can take a
+  // few hundred ms), so that the first run does not stall the page.
+  warmUp(colors) {
+    this.setRobots(colors);
+    this.setReference([0, 0, 30, 0, 0, 1, 1, 30, 0, 0]);
+    this.setTraces([{ columns: { x: [0, 1], y: [0, 1], z: [30, 30] } }], colors);
+    this.renderer.compile(this.scene, this.camera);
+    this.renderer.render(this.scene, this.camera);
+    this.setRobots(colors.slice(0, 1));
+    this.setTraces([], colors);
+  }
+
   // One robot per controller, the first solid and the others ghosts, in the given colours.
   setRobots(colors) {
     this.dirty = true;
@@ -195,8 +219,12 @@ export class RobotView {
     });
   }
 
-  // Live poses while the worker runs: states are [x, y, z, θ, α] per robot.
+  // Live poses while the worker runs: states are [x, y, z, θ, α] per robot. At most 20 times
+  // a second (10 in software GL) to leave the main thread free.
   showStates(states) {
+    const now = performance.now();
+    if (now - (this.lastLive ?? 0) < (this.software ? 100 : 50)) return;
+    this.lastLive = now;
     this.dirty = true;
     states.forEach((s, i) => this.robots[i]?.pose(s[3], s[4]));
   }
