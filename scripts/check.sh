@@ -27,7 +27,7 @@ for crate in crates/cdcr-core crates/cdcr-wasm; do
   (cd "$crate" && wasm-pack test --headless --chrome --chromedriver "$(command -v chromedriver)" --release)
 done
 
-step "browser bundle"
-bash scripts/wasm-bundle.sh
+step "the teaching page end to end in Chromium (builds the bundle)"
+bash scripts/test-web.sh
 
 step "all checks passed"
