@@ -19,6 +19,59 @@ export const PARAMS = [
   { id: "period", label: "sampling period T (s)", int: false, min: 1e-3, max: 0.5 },
 ];
 
+const DEG = Math.PI / 180;
+const sym = (a, i, v) => { a.control_min[i] = -v; a.control_max[i] = v; };
+
+// The other editable settings: where each lives in the configuration (get/set, in the form's
+// units), its range, the name the core's validation uses for it, and its fieldset. `when`
+// says whether a controller configuration has the setting; `blank` lets it be empty (null).
+export const EXTRA = [
+  { id: "eta_start", group: "swarm", label: "QPSO η start", min: 1e-6, max: 2, core: "qpso.eta_start",
+    when: (c) => swarmOf(c.controller)?.eta_start !== undefined,
+    get: (c) => swarmOf(c.controller).eta_start, set: (c, v) => { swarmOf(c.controller).eta_start = v; } },
+  { id: "eta_end", group: "swarm", label: "QPSO η end", min: 1e-6, max: 2, core: "qpso.eta_end",
+    when: (c) => swarmOf(c.controller)?.eta_end !== undefined,
+    get: (c) => swarmOf(c.controller).eta_end, set: (c, v) => { swarmOf(c.controller).eta_end = v; } },
+  { id: "w_angle", group: "weights", label: "B: θ and α weight", min: 0, max: 1e6,
+    get: (c) => c.controller.weights.state[3], set: (c, v) => { c.controller.weights.state.splice(3, 2, v, v); } },
+  { id: "w_position", group: "weights", label: "B: position weight", min: 0, max: 1e6,
+    get: (c) => c.controller.weights.state[0], set: (c, v) => { c.controller.weights.state.splice(0, 3, v, v, v); } },
+  { id: "w_increment", group: "weights", label: "C: increment weight", min: 0, max: 1e6,
+    get: (c) => c.controller.weights.increment[0], set: (c, v) => { c.controller.weights.increment = [v, v]; } },
+  { id: "w_slack", group: "weights", label: "ρ: slack weight", min: 0, max: 1e9,
+    get: (c) => c.controller.weights.slack, set: (c, v) => { c.controller.weights.slack = v; } },
+  { id: "theta_dot_max", group: "bounds", label: "|θ̇|max (rad/s)", min: 1e-3, max: 100,
+    get: (c) => c.controller.bounds.control_max[0], set: (c, v) => sym(c.controller.bounds, 0, v) },
+  { id: "alpha_dot_max", group: "bounds", label: "|α̇|max (rad/s)", min: 1e-3, max: 100,
+    get: (c) => c.controller.bounds.control_max[1], set: (c, v) => sym(c.controller.bounds, 1, v) },
+  { id: "increment_max", group: "bounds", label: "|Δw|max (rad/s)", min: 1e-3, max: 100, core: "increment_max",
+    get: (c) => c.controller.bounds.increment_max[0], set: (c, v) => { c.controller.bounds.increment_max = [v, v]; } },
+  { id: "theta_max", group: "bounds", label: "θ max (rad)", min: 1e-3, max: 2 * Math.PI, core: "state_max",
+    get: (c) => c.controller.bounds.state_max[3], set: (c, v) => { c.controller.bounds.state_max[3] = v; } },
+  { id: "motor_speed", group: "plant", label: "servo motor speed (rpm, blank = unlimited)", min: 1e-3, max: 1e5, blank: true, core: "servo.motor_speed",
+    get: (c) => c.plant.servo.motor_speed, set: (c, v) => { c.plant.servo.motor_speed = v; } },
+  { id: "time_constant", group: "plant", label: "servo time constant (s)", min: 0, max: 10, core: "servo.time_constant",
+    get: (c) => c.plant.servo.time_constant, set: (c, v) => { c.plant.servo.time_constant = v; } },
+  { id: "backlash", group: "plant", label: "cable backlash (cm)", min: 0, max: 5, core: "cable.backlash",
+    get: (c) => c.plant.cable.backlash, set: (c, v) => { c.plant.cable.backlash = v; } },
+  { id: "orientation_noise", group: "plant", label: "IMU orientation noise (°)", min: 0, max: 0.5 / DEG, core: "imu.orientation_noise",
+    get: (c) => c.plant.imu.orientation_noise / DEG, set: (c, v) => { c.plant.imu.orientation_noise = v * DEG; } },
+  { id: "mismatch_length", group: "plant", label: "length mismatch (fraction)", min: -0.5, max: 0.5, core: "mismatch.length",
+    get: (c) => c.plant.mismatch.length, set: (c, v) => { c.plant.mismatch.length = v; } },
+  { id: "mismatch_radius", group: "plant", label: "routing-radius mismatch (fraction)", min: -0.5, max: 0.5, core: "mismatch.routing_radius",
+    get: (c) => c.plant.mismatch.routing_radius, set: (c, v) => { c.plant.mismatch.routing_radius = v; } },
+];
+
+// A setting as the form shows it: 12 significant digits (so 0.5° is not 0.5000000000000001).
+export const shown = (v) => (v === null || v === undefined ? v : Number(v.toPrecision(12)));
+
+// The EXTRA settings of a configuration in the form's units (undefined where it has none).
+export function extrasOf(config) {
+  const out = {};
+  for (const spec of EXTRA) out[spec.id] = !spec.when || spec.when(config) ? shown(spec.get(config)) : undefined;
+  return out;
+}
+
 // The swarm settings object of a controller config, or null for the QP (mpc).
 export function swarmOf(controller) {
   if (controller.kind === "nonlinear") return controller.qpso;
@@ -34,6 +87,7 @@ export function paramsOf(config) {
     particles: swarm?.particles,
     iterations: swarm?.iterations,
     period: config.period,
+    ...extrasOf(config),
   };
 }
 
@@ -47,6 +101,12 @@ export function applyParams(config, params) {
     swarm.iterations = params.iterations;
   }
   config.period = params.period;
+  // A setting equal to the configuration's as shown is left alone, so its exact value stays.
+  for (const spec of EXTRA) {
+    const value = params[spec.id];
+    if (value === undefined || (spec.when && !spec.when(config))) continue;
+    if (value !== shown(spec.get(config))) spec.set(config, value);
+  }
   return config;
 }
 
@@ -58,6 +118,7 @@ export function buildConfig({ task, plant, seed, params }, controller) {
 
 // Checks one form value; returns an error message or "".
 export function checkParam(spec, value) {
+  if (spec.blank && value === null) return "";
   if (!Number.isFinite(value)) return "enter a number";
   if (spec.int && !Number.isInteger(value)) return "must be a whole number";
   if (value < spec.min || value > spec.max) return `between ${spec.min} and ${spec.max}`;

@@ -1,7 +1,7 @@
 // The teaching page: the form, the worker that runs the experiments, the 3D replay, the plots,
 // the metrics table and sharing by URL.
 import init, { configToQuery, queryToConfig, paperConfig } from "../pkg/cdcr_wasm.js";
-import { TASKS, CONTROLLERS, PLANTS, PARAMS, buildConfig, applyParams, paramsOf, checkParam, checkWork } from "./config.js";
+import { TASKS, CONTROLLERS, PLANTS, PARAMS, EXTRA, buildConfig, applyParams, paramsOf, extrasOf, checkParam, checkWork } from "./config.js";
 import { RobotView } from "./scene.js";
 import { Plots } from "./plots.js";
 
@@ -56,11 +56,28 @@ function buildForm() {
       <span class="field-error" id="err-${spec.id}"></span>`;
     $("params").append(label);
   }
+  for (const spec of EXTRA) {
+    const label = document.createElement("label");
+    label.innerHTML = `${spec.label}
+      <input id="${spec.id}" type="number" step="any" min="${spec.min}" max="${spec.max}"${spec.blank ? ' placeholder="unlimited"' : ""}>
+      <span class="field-error" id="err-${spec.id}"></span>`;
+    $(`params-${spec.group}`).append(label);
+    setField(spec.id, defaults[spec.id]);
+  }
   // Editing the form drops a restored shared configuration; a task change resets T to its default.
   $("form").addEventListener("input", () => { page.shared = null; });
+  // A plant change loads that preset's robot settings.
+  $("plant").addEventListener("change", () => {
+    const preset = extrasOf(JSON.parse(paperConfig($("task").value, "mpc", $("plant").value, 0n)));
+    for (const spec of EXTRA) if (spec.group === "plant") setField(spec.id, preset[spec.id]);
+  });
   $("task").addEventListener("change", () => {
     $("period").value = JSON.parse(paperConfig($("task").value, "mpc", "ideal", 0n)).period;
   });
+}
+
+function setField(id, value) {
+  if (value !== undefined) $(id).value = value === null ? "" : String(value);
 }
 
 // Ticked controllers in the order they were ticked; the first is drawn solid, the others as ghosts.
@@ -81,6 +98,11 @@ function readForm() {
   for (const spec of PARAMS) {
     params[spec.id] = Number($(spec.id).value);
     fail(spec.id, $(spec.id).value === "" ? "enter a number" : checkParam(spec, params[spec.id]));
+  }
+  for (const spec of EXTRA) {
+    const text = $(spec.id).value.trim();
+    params[spec.id] = text === "" && spec.blank ? null : Number(text);
+    fail(spec.id, text === "" && !spec.blank ? "enter a number" : checkParam(spec, params[spec.id]));
   }
   const controllers = selectedControllers();
   fail("controllers", controllers.length ? "" : "pick at least one controller");
@@ -108,7 +130,11 @@ function experimentConfigs() {
     try {
       configToQuery(JSON.stringify(config));
     } catch (e) {
-      showAlert(`${form.controllers[i]}: ${e.message ?? e}`);
+      const message = `${form.controllers[i]}: ${e.message ?? e}`;
+      // Beside the field the core names, if it is one of the form's, and in the alert.
+      const spec = EXTRA.find((s) => s.core && message.includes(s.core));
+      if (spec) $(`err-${spec.id}`).textContent = message;
+      showAlert(message);
       return null;
     }
   }
@@ -120,10 +146,12 @@ function setForm(config, controllers) {
   $("task").value = config.task.kind;
   // The plant preset whose settings equal the configuration's, if any.
   const plant = PLANTS.find((p) => JSON.stringify(JSON.parse(paperConfig(config.task.kind, "mpc", p, 0n)).plant) === JSON.stringify(config.plant));
-  $("plant").value = plant ?? "lab";
+  const byEstimator = PLANTS.find((p) => p !== "ideal" && JSON.parse(paperConfig(config.task.kind, "mpc", p, 0n)).plant.estimator.kind === config.plant.estimator?.kind);
+  $("plant").value = plant ?? byEstimator ?? "lab";
   $("seed").value = String(config.seed);
   const params = paramsOf(config);
   for (const spec of PARAMS) if (params[spec.id] !== undefined) $(spec.id).value = String(params[spec.id]);
+  for (const spec of EXTRA) setField(spec.id, params[spec.id]);
   for (const box of document.querySelectorAll("input[name=controller]")) box.checked = controllers.includes(box.value);
 }
 

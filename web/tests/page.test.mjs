@@ -201,3 +201,48 @@ test("the page stays responsive during a long run", async () => {
   await page.click("#reset");
   await close();
 });
+
+test("η end and |Δw|max survive a Share URL; a bad η end is refused beside its field", async () => {
+  const first = await open();
+  // The defaults come from the preset.
+  assert.equal(await first.page.inputValue("#eta_end"), "0.5");
+  assert.equal(await first.page.inputValue("#increment_max"), "0.5");
+  await first.page.selectOption("#plant", "lab");
+  assert.equal(await first.page.inputValue("#orientation_noise"), "0.5");
+  assert.equal(await first.page.inputValue("#motor_speed"), "200");
+  await first.page.fill("#eta_end", "0.3");
+  await first.page.fill("#increment_max", "0.4");
+  await first.page.click("#run");
+  await waitDone(first.page);
+  const config = await first.page.evaluate(() => window.cdcr.configs[0]);
+  assert.equal(config.controller.solver.eta_end, 0.3);
+  assert.deepEqual(config.controller.bounds.increment_max, [0.4, 0.4]);
+  assert.equal(config.plant.servo.motor_speed, 200);
+  const expected = await metricsOf(first.page);
+  const digests = await first.page.evaluate(() => window.cdcr.runs.map((r) => r.digest));
+  await first.page.click("#share");
+  const url = await first.page.inputValue("#share-url");
+  await first.close();
+
+  const second = await open(url.slice(url.indexOf("?")));
+  await waitDone(second.page);
+  assert.equal(await second.page.inputValue("#eta_end"), "0.3");
+  assert.equal(await second.page.inputValue("#increment_max"), "0.4");
+  assert.equal(await second.page.inputValue("#plant"), "lab");
+  const got = await metricsOf(second.page);
+  for (const m of [got, expected]) for (const c of Object.values(m)) delete c.solver_time_median_us;
+  assert.deepEqual(got, expected);
+  assert.deepEqual(await second.page.evaluate(() => window.cdcr.runs.map((r) => r.digest)), digests);
+  // Re-running from the form (not the shared config) gives the same run.
+  await second.page.fill("#seed", "0");
+  await second.page.click("#run");
+  await waitDone(second.page);
+  assert.deepEqual(await second.page.evaluate(() => window.cdcr.runs.map((r) => r.digest)), digests);
+
+  await second.page.fill("#eta_end", "5");
+  await second.page.click("#run");
+  assert.match(await second.page.textContent("#err-eta_end"), /between/);
+  assert.equal(await second.page.evaluate(() => document.body.dataset.state), "done");
+  assert.deepEqual(second.errors, []);
+  await second.close();
+});
