@@ -412,6 +412,7 @@ async function main() {
   if (restored) tickOrder.splice(0, tickOrder.length, ...page.sharedOrder);
   await workerReady;
   setState("idle");
+  page.readyAt = performance.now(); // time to interactive, from navigation start (measure.mjs)
   $("status").textContent = "ready";
   if (restored) start(false);
 }
