@@ -242,6 +242,12 @@ test("η end and |Δw|max survive a Share URL; a bad η end is refused beside it
   await second.page.fill("#eta_end", "5");
   await second.page.click("#run");
   assert.match(await second.page.textContent("#err-eta_end"), /between/);
+  // A value the page lets through but the core refuses: the core's message, beside the field.
+  await second.page.fill("#eta_end", "0.3");
+  await second.page.fill("#w_increment", "0");
+  await second.page.click("#run");
+  assert.match(await second.page.textContent("#err-w_increment"), /weights\.increment/);
+  assert.equal(await second.page.locator("[role=alert]").isVisible(), true);
   assert.equal(await second.page.evaluate(() => document.body.dataset.state), "done");
   assert.deepEqual(second.errors, []);
   await second.close();
