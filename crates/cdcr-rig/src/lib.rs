@@ -1,0 +1,22 @@
+//! The lab rig: CAN transports, servo and IMU drivers, and simulated devices that speak the same
+//! frames, so the same driver code runs in simulation and on the robot.
+//!
+//! - [`frame`]: the CAN frame.
+//! - [`bus`]: the [`CanBus`](bus::CanBus) trait and its backends (virtual, socketcand,
+//!   SocketCAN), and a bus shared by several drivers.
+//! - [`servo`]: the [`Actuator`](servo::Actuator) trait, the SCA and CiA 402 drivers, the spool.
+//! - [`imu`]: the [`ImuDriver`](imu::ImuDriver) trait and the MTi-600 CAN driver.
+//! - [`sim`]: simulated devices moved by the core's plant.
+//! - [`error`]: typed errors and frame counters.
+//!
+//! `docs/rig.md` has the wiring, identifiers, bit rates and bring-up.
+
+pub mod bus;
+pub mod error;
+pub mod frame;
+pub mod imu;
+pub mod servo;
+pub mod sim;
+
+pub use error::{BusError, DecodeError, FrameStats, RigError};
+pub use frame::{CanFrame, FrameError};
