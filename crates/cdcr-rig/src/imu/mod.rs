@@ -81,7 +81,7 @@ impl ImuMounting {
     pub fn sample(&self, reading: &ImuReading, interval: f64) -> Option<ImuSample> {
         let [w, x, y, z] = reading.quaternion?;
         let q = Quaternion::new(w, x, y, z);
-        if !(q.norm() > 0.5) {
+        if q.norm().is_nan() || q.norm() < 0.5 {
             return None;
         }
         let reference_from_sensor = UnitQuaternion::from_quaternion(q);
