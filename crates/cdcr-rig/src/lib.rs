@@ -7,6 +7,7 @@
 //! - [`servo`]: the [`Actuator`](servo::Actuator) trait, the SCA and CiA 402 drivers, the spool.
 //! - [`imu`]: the [`ImuDriver`](imu::ImuDriver) trait and the MTi-600 CAN driver.
 //! - [`sim`]: simulated devices moved by the core's plant.
+//! - [`rig`]: the whole rig behind the [`Rig`](rig::Rig) trait, and the pure simulation.
 //! - [`error`]: typed errors and frame counters.
 //!
 //! `docs/rig.md` has the wiring, identifiers, bit rates and bring-up.
@@ -15,6 +16,7 @@ pub mod bus;
 pub mod error;
 pub mod frame;
 pub mod imu;
+pub mod rig;
 pub mod servo;
 pub mod sim;
 

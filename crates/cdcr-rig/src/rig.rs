@@ -1,0 +1,404 @@
+//! The whole rig as the bridge's control loop sees it: four cable servos, an IMU and a state
+//! estimator behind one [`Rig`] trait, whatever the transport.
+//!
+//! - [`PlantRig`]: the core's [`SimulatedPlant`] directly, no drivers: the pure simulation
+//!   every other rig is compared with.
+//! - [`crate::driver_rig::DriverRig`]: the drivers on a CAN bus (simulated devices on a virtual
+//!   bus, socketcand, or SocketCAN), with the estimator fed by what the drivers decode.
+//!
+//! Time: [`Rig::apply`], [`Rig::command_cables`] and [`Rig::idle`] each cover one control
+//! period. A real rig moves on its own while the caller waits out the period; a lockstep
+//! simulation (`PlantRig`) advances by the period inside the call. Either way a
+//! [`Rig::sample`] after the call sees the end of that period.
+
+use cdcr_core::cost::{Bounds, THETA_MARGIN};
+use cdcr_core::kinematics::{JointState, RobotGeometry, cable_length_changes};
+use cdcr_core::model::STATE_DIM;
+use cdcr_core::plant::{Plant, PlantConfig, SimulatedPlant};
+
+use crate::error::RigError;
+use crate::imu::ImuReading;
+use crate::servo::ServoReading;
+
+/// What the rig reports at a control instant.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct RigSample {
+    /// Rig time since it was made, s.
+    pub time: f64,
+    /// The estimator's state `[x, y, z, θ, α]`, cm and rad: what a controller is given.
+    pub estimate: [f64; STATE_DIM],
+    /// The true state, where the rig is simulated (`None` on hardware).
+    pub truth: Option<[f64; STATE_DIM]>,
+    /// Cable length changes from the servo encoders through the spools, cm.
+    pub cables: [f64; 4],
+    /// The cable targets last commanded, cm.
+    pub cable_targets: [f64; 4],
+    /// Each servo's latest reading.
+    pub servos: [ServoReading; 4],
+    /// The IMU's latest reading.
+    pub imu: Option<ImuReading>,
+    /// Age of the IMU reading, s.
+    pub imu_age: Option<f64>,
+}
+
+/// Limits the hardware write path enforces, whoever sends the command.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigLimits {
+    /// Largest bend `θ`, rad.
+    pub theta_max: f64,
+    /// Largest joint rates `[θ̇, α̇]`, rad/s.
+    pub joint_rate_max: [f64; 2],
+    /// Largest cable speed, cm/s.
+    pub cable_speed_max: f64,
+    /// Largest cable length change either way, cm.
+    pub cable_max: f64,
+}
+
+impl RigLimits {
+    /// The limits of a robot of `geometry` on servos as fast as `cable_speed_max` (cm/s):
+    /// the core's default bounds (`θ ≤ 5π/6 + 0.3`, `|θ̇| ≤ 2`, `|α̇| ≤ 4` rad/s), and the cable
+    /// travel `r·θ_max` that bend needs.
+    #[must_use]
+    pub fn for_robot(geometry: &RobotGeometry, cable_speed_max: f64) -> Self {
+        let bounds = Bounds::default();
+        let theta_max = 5.0 * core::f64::consts::PI / 6.0 + THETA_MARGIN;
+        Self {
+            theta_max,
+            joint_rate_max: [bounds.control_max[0], bounds.control_max[1]],
+            cable_speed_max,
+            cable_max: geometry.routing_radius * theta_max,
+        }
+    }
+
+    /// Checks a joint target.
+    ///
+    /// # Errors
+    /// [`RigError::OutOfRange`] for a non-finite `α` or a `θ` outside `[0, θ_max]`.
+    pub fn check_joint(&self, theta: f64, alpha: f64) -> Result<(), RigError> {
+        if !(theta.is_finite() && (0.0..=self.theta_max).contains(&theta)) {
+            return Err(RigError::OutOfRange {
+                what: "theta",
+                value: theta,
+                reason: "outside [0, theta_max]",
+            });
+        }
+        if !alpha.is_finite() {
+            return Err(RigError::OutOfRange {
+                what: "alpha",
+                value: alpha,
+                reason: "not finite",
+            });
+        }
+        Ok(())
+    }
+
+    /// Checks a control `h = [θ̇, α̇]`.
+    ///
+    /// # Errors
+    /// [`RigError::OutOfRange`] for a non-finite rate or one above its limit.
+    pub fn check_control(&self, control: [f64; 2]) -> Result<(), RigError> {
+        for (i, (&rate, &max)) in control.iter().zip(&self.joint_rate_max).enumerate() {
+            if !(rate.is_finite() && rate.abs() <= max) {
+                return Err(RigError::OutOfRange {
+                    what: if i == 0 { "theta_rate" } else { "alpha_rate" },
+                    value: rate,
+                    reason: "above the joint rate limit",
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks cable targets against the travel limit.
+    ///
+    /// # Errors
+    /// [`RigError::OutOfRange`] for a non-finite target or one beyond `cable_max`.
+    pub fn check_cables(&self, targets: &[f64; 4]) -> Result<(), RigError> {
+        for &t in targets {
+            if !(t.is_finite() && t.abs() <= self.cable_max) {
+                return Err(RigError::OutOfRange {
+                    what: "cable_target",
+                    value: t,
+                    reason: "beyond the cable travel limit",
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A rig the control loop drives. Implementations check every command against their
+/// [`RigLimits`] before it reaches an actuator.
+pub trait Rig: Send {
+    /// What kind of rig this is, e.g. `sim`, `sim-drivers`, `socketcan:can0`.
+    fn kind(&self) -> String;
+
+    /// The limits this rig enforces.
+    fn limits(&self) -> RigLimits;
+
+    /// The geometry the rig's estimator and cable mapping assume.
+    fn geometry(&self) -> RobotGeometry;
+
+    /// Brings every device up (enabled, holding position); clears a previous stop.
+    ///
+    /// # Errors
+    /// The first device that fails to come up.
+    fn enable(&mut self) -> Result<(), RigError>;
+
+    /// One control period with the joint rates `control = [θ̇, α̇]` (rad/s): cable targets by
+    /// eq 29 from the estimated state, all four scaled down together if a cable would exceed
+    /// the servo speed.
+    ///
+    /// # Errors
+    /// A limit violation (nothing is sent), a device fault or timeout.
+    fn apply(&mut self, control: [f64; 2], period: f64) -> Result<(), RigError>;
+
+    /// One control period driving the cables to explicit targets (cm).
+    ///
+    /// # Errors
+    /// A limit violation (nothing is sent), a device fault or timeout.
+    fn command_cables(&mut self, targets: [f64; 4], period: f64) -> Result<(), RigError>;
+
+    /// One control period holding the present targets (heartbeats, sensor reads go on).
+    ///
+    /// # Errors
+    /// A device fault or timeout.
+    fn idle(&mut self, period: f64) -> Result<(), RigError>;
+
+    /// The rig's state now.
+    ///
+    /// # Errors
+    /// A device fault or timeout.
+    fn sample(&mut self) -> Result<RigSample, RigError>;
+
+    /// Controlled stop: the targets become the present positions and are held.
+    ///
+    /// # Errors
+    /// A device fault or timeout (the caller should then [`estop`](Self::estop)).
+    fn stop(&mut self) -> Result<(), RigError>;
+
+    /// Emergency stop: every actuator disabled at once, best effort on all of them even if
+    /// one fails; the rig refuses motion until [`enable`](Self::enable).
+    ///
+    /// # Errors
+    /// The first actuator that could not be reached (the others were still disabled).
+    fn estop(&mut self) -> Result<(), RigError>;
+}
+
+/// Cable targets for one period of `control` from the joint state `from`, by eq 29 integrated
+/// exactly along the joint path, with all four increments scaled by one factor if a cable
+/// would move faster than `speed_limit` (cm/s). Returns the targets and the scale.
+#[must_use]
+pub fn cable_targets_for(
+    geometry: &RobotGeometry,
+    from: JointState,
+    start: [f64; 4],
+    control: [f64; 2],
+    period: f64,
+    speed_limit: f64,
+) -> ([f64; 4], f64) {
+    let base = cable_length_changes(geometry, from);
+    let end = cable_length_changes(
+        geometry,
+        JointState::new(
+            from.theta + period * control[0],
+            from.alpha + period * control[1],
+        ),
+    );
+    let fastest = (0..4)
+        .map(|i| (end[i] - base[i]).abs() / period)
+        .fold(0.0, f64::max);
+    let scale = if fastest > speed_limit {
+        speed_limit / fastest
+    } else {
+        1.0
+    };
+    (
+        core::array::from_fn(|i| start[i] + scale * (end[i] - base[i])),
+        scale,
+    )
+}
+
+/// The pure simulation: the core's [`SimulatedPlant`] with its own estimator, no bus.
+#[derive(Clone, Debug)]
+pub struct PlantRig {
+    plant: SimulatedPlant,
+    limits: RigLimits,
+    enabled: bool,
+}
+
+impl PlantRig {
+    /// A rig simulated by `config` for a controller that assumes `geometry`; `seed` draws the
+    /// noise.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for a configuration the core refuses.
+    pub fn new(config: &PlantConfig, geometry: RobotGeometry, seed: u64) -> Result<Self, RigError> {
+        let plant = SimulatedPlant::new(config, geometry, seed)
+            .map_err(|e| RigError::Config(e.to_string()))?;
+        let limits = RigLimits::for_robot(&geometry, config.servo.cable_speed_limit());
+        Ok(Self {
+            plant,
+            limits,
+            enabled: false,
+        })
+    }
+
+    /// The plant.
+    #[must_use]
+    pub fn plant(&self) -> &SimulatedPlant {
+        &self.plant
+    }
+
+    fn require_enabled(&self) -> Result<(), RigError> {
+        if self.enabled {
+            Ok(())
+        } else {
+            Err(RigError::State {
+                device: "simulated rig".into(),
+                what: "not enabled (stopped by an e-stop, or never enabled)".into(),
+            })
+        }
+    }
+}
+
+fn check_period(period: f64) -> Result<(), RigError> {
+    if period.is_finite() && period > 0.0 && period <= 1.0 {
+        Ok(())
+    } else {
+        Err(RigError::OutOfRange {
+            what: "period",
+            value: period,
+            reason: "must be in (0, 1] s",
+        })
+    }
+}
+
+impl Rig for PlantRig {
+    fn kind(&self) -> String {
+        "sim".into()
+    }
+
+    fn limits(&self) -> RigLimits {
+        self.limits
+    }
+
+    fn geometry(&self) -> RobotGeometry {
+        *self.plant.nominal_geometry()
+    }
+
+    fn enable(&mut self) -> Result<(), RigError> {
+        self.enabled = true;
+        Ok(())
+    }
+
+    fn apply(&mut self, control: [f64; 2], period: f64) -> Result<(), RigError> {
+        check_period(period)?;
+        self.limits.check_control(control)?;
+        self.require_enabled()?;
+        let m = self.plant.measurement();
+        if m[3] + period * control[0] > self.limits.theta_max {
+            return Err(RigError::OutOfRange {
+                what: "theta",
+                value: m[3] + period * control[0],
+                reason: "the command would bend past theta_max",
+            });
+        }
+        self.plant.advance(control, period);
+        Ok(())
+    }
+
+    fn command_cables(&mut self, targets: [f64; 4], period: f64) -> Result<(), RigError> {
+        check_period(period)?;
+        self.limits.check_cables(&targets)?;
+        self.require_enabled()?;
+        self.plant.advance_cable_targets(targets, period);
+        Ok(())
+    }
+
+    fn idle(&mut self, period: f64) -> Result<(), RigError> {
+        check_period(period)?;
+        let hold = if self.enabled {
+            self.plant.servo_targets()
+        } else {
+            // Disabled motors: the spools stay where they are.
+            self.plant.encoder_readings()
+        };
+        self.plant.advance_cable_targets(hold, period);
+        Ok(())
+    }
+
+    fn sample(&mut self) -> Result<RigSample, RigError> {
+        let speeds = self.plant.servo_speeds();
+        let spool = crate::servo::Spool::default();
+        let encoders = self.plant.encoder_readings();
+        Ok(RigSample {
+            time: self.plant.time(),
+            estimate: self.plant.measurement(),
+            truth: Some(self.plant.state()),
+            cables: encoders,
+            cable_targets: self.plant.servo_targets(),
+            servos: core::array::from_fn(|i| ServoReading {
+                position: spool.turns(encoders[i]),
+                speed: spool.turns(speeds[i]) - spool.zero,
+                current: None,
+                enabled: self.enabled,
+                alarms: 0,
+            }),
+            imu: None,
+            imu_age: None,
+        })
+    }
+
+    fn stop(&mut self) -> Result<(), RigError> {
+        let here = self.plant.encoder_readings();
+        self.plant.advance_cable_targets(here, 1e-6);
+        Ok(())
+    }
+
+    fn estop(&mut self) -> Result<(), RigError> {
+        self.enabled = false;
+        let here = self.plant.encoder_readings();
+        self.plant.advance_cable_targets(here, 1e-6);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plant_rig_moves_holds_and_refuses_after_estop() {
+        let geometry = RobotGeometry::default();
+        let mut rig = PlantRig::new(&PlantConfig::lab(), geometry, 3).unwrap();
+        assert!(rig.apply([0.5, 0.0], 0.05).is_err(), "not enabled yet");
+        rig.enable().unwrap();
+        for _ in 0..20 {
+            rig.apply([0.5, 0.2], 0.05).unwrap();
+        }
+        let s = rig.sample().unwrap();
+        assert!(s.truth.unwrap()[3] > 0.3, "{s:?}");
+        assert!(rig.apply([5.0, 0.0], 0.05).is_err(), "rate limit");
+        assert!(rig.command_cables([99.0, 0.0, 0.0, 0.0], 0.05).is_err());
+        rig.estop().unwrap();
+        assert!(rig.apply([0.1, 0.0], 0.05).is_err());
+        let before = rig.sample().unwrap().truth.unwrap()[3];
+        for _ in 0..10 {
+            rig.idle(0.05).unwrap();
+        }
+        let after = rig.sample().unwrap().truth.unwrap()[3];
+        assert!((after - before).abs() < 0.02, "{before} → {after}");
+    }
+
+    #[test]
+    fn targets_scale_to_the_servo_speed() {
+        let g = RobotGeometry::default();
+        let from = JointState::new(0.5, 0.0);
+        let (t, scale) = cable_targets_for(&g, from, [0.0; 4], [2.0, 0.0], 0.1, 1.0);
+        assert!(scale < 1.0);
+        let fastest = t.iter().map(|x| x.abs()).fold(0.0, f64::max) / 0.1;
+        assert!((fastest - 1.0).abs() < 1e-9, "{fastest}");
+    }
+}
