@@ -103,7 +103,12 @@ impl ControllerSpec {
         }
     }
 
-    fn build(
+    /// The controller for a robot of `geometry` sampled every `period` s, its swarm seeded
+    /// with `seed` (an experiment passes [`ExperimentConfig::controller_seed`]).
+    ///
+    /// # Errors
+    /// An invalid controller configuration.
+    pub fn build(
         &self,
         geometry: RobotGeometry,
         period: f64,

@@ -8,15 +8,19 @@
 //! - [`imu`]: the [`ImuDriver`](imu::ImuDriver) trait and the MTi-600 CAN driver.
 //! - [`sim`]: simulated devices moved by the core's plant.
 //! - [`rig`]: the whole rig behind the [`Rig`](rig::Rig) trait, and the pure simulation.
+//! - [`driver_rig`]: the rig through its drivers and a host-side estimator.
+//! - [`run`]: an experiment on any rig.
 //! - [`error`]: typed errors and frame counters.
 //!
 //! `docs/rig.md` has the wiring, identifiers, bit rates and bring-up.
 
 pub mod bus;
+pub mod driver_rig;
 pub mod error;
 pub mod frame;
 pub mod imu;
 pub mod rig;
+pub mod run;
 pub mod servo;
 pub mod sim;
 

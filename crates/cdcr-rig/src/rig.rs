@@ -39,6 +39,9 @@ pub struct RigSample {
     pub imu: Option<ImuReading>,
     /// Age of the IMU reading, s.
     pub imu_age: Option<f64>,
+    /// Whether the IMU reading is older than the driver's limit (the estimate then rests on
+    /// the encoders alone).
+    pub imu_stale: bool,
 }
 
 /// Limits the hardware write path enforces, whoever sends the command.
@@ -104,6 +107,30 @@ impl RigLimits {
                     what: if i == 0 { "theta_rate" } else { "alpha_rate" },
                     value: rate,
                     reason: "above the joint rate limit",
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks a step of the cable targets from `from` to `to` over `period` s against the
+    /// servo speed (with 1 % of slack for rounding).
+    ///
+    /// # Errors
+    /// [`RigError::OutOfRange`] if a cable would have to move faster than `cable_speed_max`.
+    pub fn check_cable_step(
+        &self,
+        from: &[f64; 4],
+        to: &[f64; 4],
+        period: f64,
+    ) -> Result<(), RigError> {
+        for (a, b) in from.iter().zip(to) {
+            let speed = (b - a).abs() / period;
+            if speed.is_nan() || speed > 1.01 * self.cable_speed_max {
+                return Err(RigError::OutOfRange {
+                    what: "cable_speed",
+                    value: speed,
+                    reason: "a cable target step faster than the servos can follow",
                 });
             }
         }
@@ -312,6 +339,8 @@ impl Rig for PlantRig {
     fn command_cables(&mut self, targets: [f64; 4], period: f64) -> Result<(), RigError> {
         check_period(period)?;
         self.limits.check_cables(&targets)?;
+        self.limits
+            .check_cable_step(&self.plant.servo_targets(), &targets, period)?;
         self.require_enabled()?;
         self.plant.advance_cable_targets(targets, period);
         Ok(())
@@ -348,6 +377,7 @@ impl Rig for PlantRig {
             }),
             imu: None,
             imu_age: None,
+            imu_stale: false,
         })
     }
 
@@ -382,6 +412,12 @@ mod tests {
         assert!(s.truth.unwrap()[3] > 0.3, "{s:?}");
         assert!(rig.apply([5.0, 0.0], 0.05).is_err(), "rate limit");
         assert!(rig.command_cables([99.0, 0.0, 0.0, 0.0], 0.05).is_err());
+        let t = rig.sample().unwrap().cable_targets;
+        assert!(
+            rig.command_cables([t[0] + 1.0, t[1], t[2], t[3]], 0.05)
+                .is_err(),
+            "1 cm in 50 ms is faster than the servos"
+        );
         rig.estop().unwrap();
         assert!(rig.apply([0.1, 0.0], 0.05).is_err());
         let before = rig.sample().unwrap().truth.unwrap()[3];

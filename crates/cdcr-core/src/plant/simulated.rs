@@ -447,6 +447,12 @@ impl SimulatedPlant {
         self.last_imu.as_ref()
     }
 
+    /// Plant time of the latest IMU sample, s (0 before the first).
+    #[must_use]
+    pub fn imu_time(&self) -> f64 {
+        self.last_imu_time
+    }
+
     /// The IMU model (its hidden bias and orientation error, for analysis).
     #[must_use]
     pub fn imu(&self) -> &ImuModel {

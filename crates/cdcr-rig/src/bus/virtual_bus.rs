@@ -135,6 +135,12 @@ impl VirtualBus {
         lock(&self.shared).state = state;
     }
 
+    /// Whether `other` is a handle to this same bus.
+    #[must_use]
+    pub fn same_bus(&self, other: &VirtualBus) -> bool {
+        Arc::ptr_eq(&self.shared, &other.shared)
+    }
+
     /// Frames carried since the bus was made.
     #[must_use]
     pub fn frames(&self) -> u64 {

@@ -1,1 +1,247 @@
-//! (being written)
+//! The simulated rig on a bus: four simulated servos and a simulated IMU attached to a
+//! [`VirtualBus`], moved by the core's [`SimulatedPlant`].
+//!
+//! Each [`SimRig::advance`] reads the servos' commanded targets (motor turns → cable length
+//! through each [`Spool`]), advances the plant's servos, cables and geometry by that time,
+//! writes the spools' motion back into the servos (what their encoders then report), hands a
+//! new IMU sample to the IMU, and ticks the bus so the devices send their periodic frames.
+//!
+//! The devices' plant runs without an estimator of its own (the host estimates from the
+//! frames it decodes) and without a rest phase (the host rests the real robot itself).
+//! [`SimRigRunner`] advances a shared `SimRig` in real time on its own thread, for a bridge.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use cdcr_core::estimate::EstimatorConfig;
+use cdcr_core::kinematics::RobotGeometry;
+use cdcr_core::plant::{Plant, PlantConfig, SimulatedPlant};
+
+use super::{SimImu, SimNode, SimServo};
+use crate::bus::VirtualBus;
+use crate::error::RigError;
+use crate::servo::Spool;
+
+struct Servo {
+    device: Arc<Mutex<dyn SimServo>>,
+    spool: Spool,
+}
+
+/// Four simulated servos and an IMU on a virtual bus, moved by the plant.
+pub struct SimRig {
+    bus: VirtualBus,
+    imu_bus: VirtualBus,
+    plant: SimulatedPlant,
+    servos: Vec<Servo>,
+    imu: Option<Arc<Mutex<dyn SimImu>>>,
+    published_imu: f64,
+    clock: Arc<AtomicU64>,
+}
+
+impl SimRig {
+    /// The rig of `config` (its estimator and rest phase are dropped: see the
+    /// [module documentation](self)) for a host that assumes `geometry`, with no devices yet;
+    /// the servos go on `bus` and the IMU on `imu_bus` (the MTi's default 250 kbit/s is not the
+    /// servos' 1 Mbit/s, so the lab wires it to a second interface; pass the same bus twice
+    /// for one shared bus). `seed` draws the plant's noise.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] if the core refuses the configuration.
+    pub fn new(
+        config: &PlantConfig,
+        geometry: RobotGeometry,
+        seed: u64,
+        bus: VirtualBus,
+        imu_bus: VirtualBus,
+    ) -> Result<Self, RigError> {
+        let device_side = PlantConfig {
+            rest_time: 0.0,
+            estimator: EstimatorConfig::Exact,
+            ..config.clone()
+        };
+        let plant = SimulatedPlant::new(&device_side, geometry, seed)
+            .map_err(|e| RigError::Config(e.to_string()))?;
+        Ok(Self {
+            bus,
+            imu_bus,
+            plant,
+            servos: Vec::new(),
+            imu: None,
+            published_imu: 0.0,
+            clock: Arc::new(AtomicU64::new(0f64.to_bits())),
+        })
+    }
+
+    /// Attaches a servo driving the next cable (1 to 4, in order) through `spool`; returns
+    /// it, for fault injection.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for a fifth servo or an invalid spool.
+    pub fn add_servo<T: SimServo + 'static>(
+        &mut self,
+        servo: T,
+        spool: Spool,
+    ) -> Result<Arc<Mutex<T>>, RigError> {
+        if self.servos.len() >= 4 {
+            return Err(RigError::Config("the rig has four cables".into()));
+        }
+        spool.validate()?;
+        let device = Arc::new(Mutex::new(servo));
+        let node: Arc<Mutex<dyn SimNode>> = device.clone();
+        self.bus.attach(node);
+        self.servos.push(Servo {
+            device: device.clone(),
+            spool,
+        });
+        Ok(device)
+    }
+
+    /// Attaches the IMU; returns it, for fault injection.
+    pub fn set_imu<T: SimImu + 'static>(&mut self, imu: T) -> Arc<Mutex<T>> {
+        let device = Arc::new(Mutex::new(imu));
+        let node: Arc<Mutex<dyn SimNode>> = device.clone();
+        self.imu_bus.attach(node);
+        self.imu = Some(device.clone());
+        device
+    }
+
+    /// The bus the servos are on.
+    #[must_use]
+    pub fn bus(&self) -> &VirtualBus {
+        &self.bus
+    }
+
+    /// The bus the IMU is on.
+    #[must_use]
+    pub fn imu_bus(&self) -> &VirtualBus {
+        &self.imu_bus
+    }
+
+    /// The plant (the true state, for comparison with what the host estimates).
+    #[must_use]
+    pub fn plant(&self) -> &SimulatedPlant {
+        &self.plant
+    }
+
+    /// Simulated time, s.
+    #[must_use]
+    pub fn time(&self) -> f64 {
+        self.plant.time()
+    }
+
+    /// A clock that reads this rig's simulated time from any thread (for a host in lockstep).
+    pub fn clock(&self) -> impl Fn() -> f64 + Send + Sync + 'static {
+        let clock = Arc::clone(&self.clock);
+        move || f64::from_bits(clock.load(Ordering::Acquire))
+    }
+
+    /// Advances the rig by `dt` seconds (see the [module documentation](self)).
+    pub fn advance(&mut self, dt: f64) {
+        if !(dt.is_finite() && dt > 0.0) {
+            return;
+        }
+        let encoders = self.plant.encoder_readings();
+        let mut targets = self.plant.servo_targets();
+        for (i, servo) in self.servos.iter().enumerate() {
+            let device = servo.device.lock().unwrap_or_else(PoisonError::into_inner);
+            // A disabled motor holds where it is (the cables' tension cannot back-drive a
+            // geared servo noticeably within a control period).
+            targets[i] = device
+                .target()
+                .map_or(encoders[i], |turns| servo.spool.cable(turns));
+        }
+        self.plant.advance_cable_targets(targets, dt);
+        let encoders = self.plant.encoder_readings();
+        let speeds = self.plant.servo_speeds();
+        for (i, servo) in self.servos.iter().enumerate() {
+            let turns = servo.spool.turns(encoders[i]);
+            let speed = servo.spool.turns(speeds[i]) - servo.spool.zero;
+            servo
+                .device
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .set_feedback(turns, speed, 0.0);
+        }
+        if let (Some(imu), Some(sample)) = (&self.imu, self.plant.imu_sample()) {
+            let time = self.plant.imu_time();
+            if time > self.published_imu {
+                self.published_imu = time;
+                imu.lock()
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .set_sample(time, sample);
+            }
+        }
+        let now = self.plant.time();
+        self.clock.store(now.to_bits(), Ordering::Release);
+        self.bus.tick(now);
+        if !self.imu_bus.same_bus(&self.bus) {
+            self.imu_bus.tick(now);
+        }
+    }
+
+    /// The true state `[x, y, z, θ, α]`, cm and rad.
+    #[must_use]
+    pub fn truth(&self) -> [f64; 5] {
+        self.plant.state()
+    }
+}
+
+/// Advances a shared [`SimRig`] in real time on its own thread, `step` seconds at a time,
+/// until dropped.
+pub struct SimRigRunner {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl SimRigRunner {
+    /// Starts advancing `rig` every `step` (e.g. 1 ms).
+    ///
+    /// # Errors
+    /// [`RigError::Config`] if the thread cannot be started or `step` is not in (0, 0.1] s.
+    pub fn start(rig: Arc<Mutex<SimRig>>, step: Duration) -> Result<Self, RigError> {
+        if step.is_zero() || step > Duration::from_millis(100) {
+            return Err(RigError::Config(format!(
+                "simulation step {step:?} must be in (0, 100 ms]"
+            )));
+        }
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("cdcr-sim-rig".into())
+            .spawn(move || {
+                let start = Instant::now();
+                let mut simulated = Duration::ZERO;
+                while !flag.load(Ordering::Acquire) {
+                    let due = start.elapsed();
+                    if due > simulated {
+                        // Catch up, but never by more than 100 ms at once.
+                        let lag = (due - simulated).min(Duration::from_millis(100));
+                        rig.lock()
+                            .unwrap_or_else(PoisonError::into_inner)
+                            .advance(lag.as_secs_f64());
+                        simulated += lag;
+                        if due > simulated + Duration::from_millis(100) {
+                            simulated = due;
+                        }
+                    }
+                    std::thread::sleep(step);
+                }
+            })
+            .map_err(|e| RigError::Config(format!("cannot start the simulation thread: {e}")))?;
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for SimRigRunner {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
