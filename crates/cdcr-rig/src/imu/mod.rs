@@ -34,7 +34,9 @@ pub struct ImuReading {
 
 /// An IMU on the bus.
 pub trait ImuDriver: Send {
-    /// Takes in every waiting frame and returns the newest complete reading, if a new one came.
+    /// Takes in the waiting frames and returns the oldest complete reading not yet returned,
+    /// or `None` when there is none: call it until `None` to get every sample in order (an
+    /// estimator needs each one, not only the newest).
     ///
     /// # Errors
     /// A bus error; an error message from the sensor.
