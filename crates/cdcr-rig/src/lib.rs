@@ -10,6 +10,7 @@
 //! - [`rig`]: the whole rig behind the [`Rig`](rig::Rig) trait, and the pure simulation.
 //! - [`driver_rig`]: the rig through its drivers and a host-side estimator.
 //! - [`run`]: an experiment on any rig.
+//! - [`select`]: a rig from a spec (`sim`, `socketcan:can0`, `socketcand:HOST:PORT:can0`) and a configuration.
 //! - [`error`]: typed errors and frame counters.
 //!
 //! `docs/rig.md` has the wiring, identifiers, bit rates and bring-up.
@@ -21,6 +22,7 @@ pub mod frame;
 pub mod imu;
 pub mod rig;
 pub mod run;
+pub mod select;
 pub mod servo;
 pub mod sim;
 

@@ -238,3 +238,25 @@ fn refuses_clashing_identifiers() {
         Err(RigError::Config(_))
     ));
 }
+
+#[test]
+fn every_reading_comes_out_in_order_when_polled_late() {
+    // An estimator needs each sample, not only the newest: five groups arrive between two
+    // polls (a 50 ms control period at 100 Hz).
+    let mut r = rig(MtiConfig {
+        group_end: Some(MtiMessageKind::RateOfTurn),
+        ..MtiConfig::default()
+    });
+    for k in 1..=5u32 {
+        r.send(0.01 * f64::from(k), &samples()[0]);
+    }
+    let mut times = Vec::new();
+    while let Some(reading) = r.imu.poll().expect("no sensor error") {
+        times.push(reading.sample_time.expect("a sample time"));
+    }
+    assert_eq!(times.len(), 5, "{times:?}");
+    for (k, t) in times.iter().enumerate() {
+        assert!((t - 0.01 * (k as f64 + 1.0)).abs() < 1e-4, "{times:?}");
+    }
+    assert_eq!(r.imu.poll().expect("no sensor error"), None);
+}

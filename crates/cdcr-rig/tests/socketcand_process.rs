@@ -1,57 +1,19 @@
 //! Real frame traffic across processes: the `cdcr-socketcand` binary serves a virtual bus, two
 //! `SocketcandClient`s in this process talk through it, and killing it closes them.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use cdcr_rig::bus::CanBus;
 use cdcr_rig::bus::socketcand::SocketcandClient;
 use cdcr_rig::{BusError, CanFrame};
 
-const WAIT: Duration = Duration::from_secs(5);
-
-/// Kills the child if the test fails half-way.
-struct Daemon(Child);
-
-impl Drop for Daemon {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// Starts the daemon on a free port and returns it with its address.
-fn start(bus: &str) -> (Daemon, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_cdcr-socketcand"))
-        .args(["--listen", "127.0.0.1:0", "--bus", bus])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("the cdcr-socketcand binary starts");
-    let stdout = child.stdout.take().expect("piped stdout");
-    let daemon = Daemon(child);
-    // Read the first line on a thread so a silent daemon fails the test instead of hanging it.
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        let mut line = String::new();
-        let _ = BufReader::new(stdout).read_line(&mut line);
-        let _ = tx.send(line);
-    });
-    let line = rx.recv_timeout(WAIT).expect("a first line within 5 s");
-    let addr = line
-        .trim()
-        .strip_prefix("listening ")
-        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-        .to_owned();
-    (daemon, addr)
-}
+mod common;
+use common::{WAIT, start};
 
 #[test]
 fn two_clients_talk_through_the_daemon_and_see_it_die() {
-    let (mut daemon, addr) = start("vcan0");
+    let (mut daemon, addr) = start(&["--bus", "vcan0"]);
     assert!(addr.starts_with("127.0.0.1:"), "{addr}");
     assert!(!addr.ends_with(":0"), "a real port: {addr}");
 

@@ -645,6 +645,10 @@ impl MtiAssembler {
 /// caller there.
 const MAX_FRAMES_PER_POLL: usize = 4096;
 
+/// Readings kept for [`ImuDriver::poll`] before the oldest is dropped (10 s at 100 Hz: a
+/// caller that stops polling does not grow memory).
+const MAX_PENDING_READINGS: usize = 1000;
+
 /// The MTi on a [`CanBus`]: takes in its messages and keeps the newest complete reading.
 pub struct MtiImu<B: CanBus> {
     bus: B,
@@ -656,6 +660,7 @@ pub struct MtiImu<B: CanBus> {
     created: Instant,
     errors: u64,
     completed: Vec<ImuReading>,
+    pending: std::collections::VecDeque<ImuReading>,
 }
 
 impl<B: CanBus> MtiImu<B> {
@@ -675,6 +680,7 @@ impl<B: CanBus> MtiImu<B> {
             created: Instant::now(),
             errors: 0,
             completed: Vec::new(),
+            pending: std::collections::VecDeque::new(),
         })
     }
 
@@ -705,11 +711,11 @@ fn millis(d: Duration) -> u64 {
 }
 
 impl<B: CanBus> ImuDriver for MtiImu<B> {
-    /// Takes in every waiting frame (at most 4096). Returns the newest reading completed by
-    /// them; an Error message from the sensor is returned as [`RigError::State`] after all the
-    /// frames are taken in (the readings they completed are in [`latest`](Self::latest)).
+    /// Takes in every waiting frame (at most 4096) and returns the oldest reading they (or
+    /// earlier frames) completed that was not yet returned: call it until `None` for every
+    /// sample in order. An Error message from the sensor is returned as [`RigError::State`]
+    /// after all the frames are taken in (the readings they completed stay queued).
     fn poll(&mut self) -> Result<Option<ImuReading>, RigError> {
-        let mut newest = None;
         let mut error = None;
         for _ in 0..MAX_FRAMES_PER_POLL {
             let Some(frame) = self.bus.try_recv()? else {
@@ -731,7 +737,10 @@ impl<B: CanBus> ImuDriver for MtiImu<B> {
             self.assembler.push(&message, &mut self.completed);
             for reading in self.completed.drain(..) {
                 self.latest = Some((reading, Instant::now()));
-                newest = Some(reading);
+                if self.pending.len() >= MAX_PENDING_READINGS {
+                    self.pending.pop_front();
+                }
+                self.pending.push_back(reading);
             }
         }
         if let Some(code) = error {
@@ -740,7 +749,7 @@ impl<B: CanBus> ImuDriver for MtiImu<B> {
                 what: format!("error message {code:#04x}: {}", error_text(code)),
             });
         }
-        Ok(newest)
+        Ok(self.pending.pop_front())
     }
 
     fn latest(&self) -> Option<(ImuReading, Duration)> {

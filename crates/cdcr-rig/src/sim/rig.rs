@@ -181,6 +181,18 @@ impl SimRig {
         }
     }
 
+    /// Advances the rig by `duration` s in equal steps of at most `step` s.
+    pub fn run_for(&mut self, duration: f64, step: f64) {
+        if !(duration.is_finite() && duration > 0.0 && step > 0.0) {
+            return;
+        }
+        let steps = libm::ceil(duration / step - 1e-9).max(1.0);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        for _ in 0..steps as u32 {
+            self.advance(duration / steps);
+        }
+    }
+
     /// The true state `[x, y, z, θ, α]`, cm and rad.
     #[must_use]
     pub fn truth(&self) -> [f64; 5] {

@@ -1,0 +1,566 @@
+//! Choosing and opening a rig from a command-line spec and a configuration: the one place that
+//! knows the kinds of rig.
+//!
+//! | spec | what it opens |
+//! |---|---|
+//! | `sim` | simulated devices on two virtual buses (servos, IMU), moved in real time by the plant, driven through the same drivers as the robot |
+//! | `plant` | the core's simulated plant directly, no drivers (the pure simulation) |
+//! | `socketcan:SERVO_IF[,IMU_IF]` | the robot PC's SocketCAN interfaces (default IMU interface `can1`; give the same name twice for one shared bus) |
+//! | `socketcand:HOST:PORT:SERVO_BUS[,IMU_BUS]` | the buses of a socketcand host (`cdcr-socketcand --sim` serves a simulated rig this way) |
+
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
+
+use cdcr_core::kinematics::RobotGeometry;
+use cdcr_core::plant::PlantConfig;
+
+use crate::bus::socketcan::SocketCanBus;
+use crate::bus::socketcand::{SocketcandClient, parse_target};
+use crate::bus::{CanBus, IdFilter, SharedBus, VirtualBus};
+use crate::driver_rig::{Clock, DriverRig, DriverRigConfig};
+use crate::error::RigError;
+use crate::imu::ImuDriver;
+use crate::imu::mti::{MtiConfig, MtiImu};
+use crate::rig::{PlantRig, Rig, RigLimits, RigSample};
+use crate::servo::cia402::{Cia402Config, Cia402Servo};
+use crate::servo::sca::{ScaConfig, ScaServo};
+use crate::servo::{Actuator, Spool};
+use crate::sim::cia402_drive::SimCia402Drive;
+use crate::sim::mti::SimMti;
+use crate::sim::rig::{SimRig, SimRigRunner};
+use crate::sim::sca_servo::SimScaServo;
+
+/// Which protocol the four servos speak.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ServoProtocol {
+    /// INNFOS/Mintasca SCA (the paper's QDD-NU80-6).
+    #[default]
+    Sca,
+    /// CiA 402 profile position mode over CANopen SDO.
+    Cia402,
+}
+
+/// Everything about the rig that is not the transport. Every field has a default: the lab
+/// rig of `docs/rig.md`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RigConfig {
+    /// The servos' protocol.
+    pub servo: ServoProtocol,
+    /// The servos' ids (SCA actuator ids, or CiA 402 node ids), cables 1–4.
+    pub servo_ids: [u8; 4],
+    /// SCA settings (the id is taken from `servo_ids`).
+    pub sca: ScaConfig,
+    /// CiA 402 settings (the node id is taken from `servo_ids`).
+    pub cia402: Cia402Config,
+    /// The MTi's CAN output.
+    pub imu: MtiConfig,
+    /// Cable `i`'s spool.
+    pub spools: [Spool; 4],
+    /// The plant preset (`ideal`, `lab`, `lab-ekf`): the estimator and IMU figures the host
+    /// uses, and the robot a `sim` rig simulates.
+    pub plant: String,
+    /// Seed of a simulated rig's noise.
+    pub seed: u64,
+    /// How long a SocketCAN or socketcand connection may take to open, ms.
+    pub connect_timeout_ms: u64,
+}
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        Self {
+            servo: ServoProtocol::Sca,
+            servo_ids: [1, 2, 3, 4],
+            sca: ScaConfig::default(),
+            cia402: Cia402Config::default(),
+            imu: MtiConfig::default(),
+            spools: [Spool::default(); 4],
+            plant: "lab".into(),
+            seed: 1,
+            connect_timeout_ms: 2000,
+        }
+    }
+}
+
+impl RigConfig {
+    /// The plant preset.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for an unknown preset.
+    pub fn plant_config(&self) -> Result<PlantConfig, RigError> {
+        PlantConfig::preset(&self.plant).ok_or_else(|| {
+            RigError::Config(format!(
+                "unknown plant preset {:?} (known: {})",
+                self.plant,
+                PlantConfig::PRESETS.join(", ")
+            ))
+        })
+    }
+
+    /// The host side of the rig.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for an unknown preset.
+    pub fn driver_config(&self) -> Result<DriverRigConfig, RigError> {
+        let plant = self.plant_config()?;
+        Ok(DriverRigConfig {
+            spools: self.spools,
+            ..DriverRigConfig::for_plant(&plant, RobotGeometry::default())
+        })
+    }
+
+    /// The frames servo `i`'s driver listens to.
+    fn servo_filters(&self, i: usize) -> Vec<IdFilter> {
+        let id = u32::from(self.servo_ids[i]);
+        match self.servo {
+            ServoProtocol::Sca => vec![IdFilter::exact(id)],
+            ServoProtocol::Cia402 => vec![
+                IdFilter::exact(0x580 + id),
+                IdFilter::exact(0x700 + id),
+                IdFilter::exact(0x080 + id),
+            ],
+        }
+    }
+
+    /// The frames the IMU's driver listens to.
+    fn imu_filters(&self) -> Vec<IdFilter> {
+        let ids = &self.imu.ids;
+        [
+            ids.error,
+            ids.sample_time,
+            ids.group_counter,
+            ids.status_word,
+            ids.quaternion,
+            ids.euler_angles,
+            ids.rate_of_turn,
+            ids.acceleration,
+            ids.free_acceleration,
+        ]
+        .into_iter()
+        .map(|id| IdFilter {
+            id,
+            mask: if self.imu.extended_ids {
+                0x1FFF_FFFF
+            } else {
+                0x7FF
+            },
+            extended: self.imu.extended_ids,
+        })
+        .collect()
+    }
+
+    fn servo<B: CanBus + 'static>(&self, i: usize, bus: B) -> Result<Box<dyn Actuator>, RigError> {
+        let id = self.servo_ids[i];
+        Ok(match self.servo {
+            ServoProtocol::Sca => Box::new(ScaServo::new(
+                bus,
+                ScaConfig {
+                    id: u32::from(id),
+                    ..self.sca.clone()
+                },
+            )?),
+            ServoProtocol::Cia402 => Box::new(Cia402Servo::new(
+                bus,
+                Cia402Config {
+                    node_id: id,
+                    ..self.cia402.clone()
+                },
+            )?),
+        })
+    }
+
+    /// Checks the ids are distinct and the spools physical.
+    ///
+    /// # Errors
+    /// [`RigError::Config`].
+    pub fn validate(&self) -> Result<(), RigError> {
+        for (i, a) in self.servo_ids.iter().enumerate() {
+            if self.servo_ids[..i].contains(a) {
+                return Err(RigError::Config(format!("servo id {a} is used twice")));
+            }
+        }
+        for s in &self.spools {
+            s.validate()?;
+        }
+        self.imu.validate()?;
+        self.plant_config().map(|_| ())
+    }
+}
+
+/// A parsed rig spec.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RigSpec {
+    /// Simulated devices on virtual buses, through the drivers.
+    Sim,
+    /// The pure simulation.
+    Plant,
+    /// SocketCAN interfaces.
+    SocketCan {
+        /// The servos' interface.
+        servo: String,
+        /// The IMU's interface.
+        imu: String,
+    },
+    /// Buses on a socketcand host.
+    Socketcand {
+        /// `HOST:PORT`.
+        addr: String,
+        /// The servos' bus.
+        servo: String,
+        /// The IMU's bus.
+        imu: String,
+    },
+}
+
+fn split_buses(buses: &str) -> Result<(String, String), RigError> {
+    let mut parts = buses.split(',');
+    let servo = parts.next().unwrap_or_default().trim().to_string();
+    let imu = parts.next().map_or("can1", str::trim).to_string();
+    if servo.is_empty() || imu.is_empty() || parts.next().is_some() {
+        return Err(RigError::Config(format!(
+            "bus list {buses:?} must be SERVO_BUS or SERVO_BUS,IMU_BUS"
+        )));
+    }
+    Ok((servo, imu))
+}
+
+impl RigSpec {
+    /// Parses `sim`, `plant`, `socketcan:IF[,IF]` or `socketcand:HOST:PORT:BUS[,BUS]`.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] naming what is wrong.
+    pub fn parse(spec: &str) -> Result<Self, RigError> {
+        if spec == "sim" {
+            return Ok(Self::Sim);
+        }
+        if spec == "plant" {
+            return Ok(Self::Plant);
+        }
+        if let Some(rest) = spec.strip_prefix("socketcan:") {
+            let (servo, imu) = split_buses(rest)?;
+            return Ok(Self::SocketCan { servo, imu });
+        }
+        if let Some(rest) = spec.strip_prefix("socketcand:") {
+            let (addr, buses) = match rest.rsplit_once(':') {
+                Some((addr, buses)) if buses.contains(',') => (addr.to_string(), buses.to_string()),
+                _ => parse_target(rest).map_err(|e| RigError::Config(e.to_string()))?,
+            };
+            let (servo, imu) = split_buses(&buses)?;
+            return Ok(Self::Socketcand { addr, servo, imu });
+        }
+        Err(RigError::Config(format!(
+            "unknown rig {spec:?}: expected sim, plant, socketcan:IF[,IF] or \
+             socketcand:HOST:PORT:BUS[,BUS]"
+        )))
+    }
+}
+
+/// Builds the simulated rig a `sim` spec and `cdcr-socketcand --sim` serve: the plant of
+/// `config`, its four servos on `servo_bus` and the MTi on `imu_bus`.
+///
+/// # Errors
+/// [`RigError::Config`] for an invalid configuration.
+pub fn simulated_devices(
+    config: &RigConfig,
+    servo_bus: &VirtualBus,
+    imu_bus: &VirtualBus,
+) -> Result<SimRig, RigError> {
+    config.validate()?;
+    let plant = config.plant_config()?;
+    let mut sim = SimRig::new(
+        &plant,
+        RobotGeometry::default(),
+        config.seed,
+        servo_bus.clone(),
+        imu_bus.clone(),
+    )?;
+    for (i, &id) in config.servo_ids.iter().enumerate() {
+        match config.servo {
+            ServoProtocol::Sca => {
+                let c = ScaConfig {
+                    id: u32::from(id),
+                    ..config.sca.clone()
+                };
+                sim.add_servo(SimScaServo::new(&c), config.spools[i])?;
+            }
+            ServoProtocol::Cia402 => {
+                let c = Cia402Config {
+                    node_id: id,
+                    ..config.cia402.clone()
+                };
+                sim.add_servo(SimCia402Drive::new(&c), config.spools[i])?;
+            }
+        }
+    }
+    sim.set_imu(SimMti::new(&config.imu));
+    Ok(sim)
+}
+
+/// The drivers of `config` on a servo bus and an IMU bus (the same bus if `imu` is `None`).
+///
+/// # Errors
+/// [`RigError::Config`] for an invalid configuration.
+pub fn driver_rig<B: CanBus + 'static>(
+    kind: impl Into<String>,
+    config: &RigConfig,
+    servo_bus: B,
+    imu_bus: Option<B>,
+    clock: Clock,
+) -> Result<DriverRig, RigError> {
+    config.validate()?;
+    let shared = SharedBus::new(servo_bus);
+    let mut servos = Vec::with_capacity(4);
+    for i in 0..4 {
+        servos.push(config.servo(i, shared.endpoint(config.servo_filters(i)))?);
+    }
+    let imu: Box<dyn ImuDriver> = match imu_bus {
+        Some(bus) => Box::new(MtiImu::new(bus, config.imu.clone())?),
+        None => Box::new(MtiImu::new(
+            shared.endpoint(config.imu_filters()),
+            config.imu.clone(),
+        )?),
+    };
+    DriverRig::new(kind, servos, imu, config.driver_config()?, clock)
+}
+
+fn wall_clock() -> Clock {
+    let start = Instant::now();
+    Box::new(move || start.elapsed().as_secs_f64())
+}
+
+/// The `sim` rig: the drivers, talking to simulated devices that a thread moves in real time
+/// ([`open`](Self::open)) or that the caller advances ([`lockstep`](Self::lockstep),
+/// deterministic). Its samples carry the simulation's true state.
+pub struct SimulatedDriverRig {
+    inner: DriverRig,
+    sim: Arc<Mutex<SimRig>>,
+    runner: Option<SimRigRunner>,
+}
+
+/// How finely [`SimulatedDriverRig::advance`] steps the devices' time, s: fine enough for the
+/// IMU's 100 Hz output and the drives' heartbeats.
+pub const DEVICE_STEP: f64 = 1e-3;
+
+impl SimulatedDriverRig {
+    fn build(config: &RigConfig) -> Result<Self, RigError> {
+        let servo_bus = VirtualBus::new();
+        let imu_bus = VirtualBus::new();
+        let sim = simulated_devices(config, &servo_bus, &imu_bus)?;
+        let clock = sim.clock();
+        let inner = driver_rig(
+            "sim",
+            config,
+            servo_bus.endpoint(),
+            Some(imu_bus.endpoint()),
+            Box::new(clock),
+        )?;
+        Ok(Self {
+            inner,
+            sim: Arc::new(Mutex::new(sim)),
+            runner: None,
+        })
+    }
+
+    /// Opens it with the devices moving in real time on their own thread.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for an invalid configuration.
+    pub fn open(config: &RigConfig) -> Result<Self, RigError> {
+        let mut rig = Self::build(config)?;
+        rig.runner = Some(SimRigRunner::start(
+            Arc::clone(&rig.sim),
+            Duration::from_millis(1),
+        )?);
+        Ok(rig)
+    }
+
+    /// Opens it with the devices' time standing still until [`advance`](Self::advance).
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for an invalid configuration.
+    pub fn lockstep(config: &RigConfig) -> Result<Self, RigError> {
+        Self::build(config)
+    }
+
+    /// Advances a lockstep rig's devices by `period` s in steps of about [`DEVICE_STEP`]
+    /// (does nothing while a real-time thread moves them).
+    pub fn advance(&self, period: f64) {
+        if self.runner.is_none() {
+            self.sim
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .run_for(period, DEVICE_STEP);
+        }
+    }
+
+    /// The simulated rig (the true state, fault injection).
+    #[must_use]
+    pub fn simulation(&self) -> &Arc<Mutex<SimRig>> {
+        &self.sim
+    }
+
+    /// The drivers' side.
+    #[must_use]
+    pub fn drivers(&self) -> &DriverRig {
+        &self.inner
+    }
+}
+
+impl Rig for SimulatedDriverRig {
+    fn kind(&self) -> String {
+        self.inner.kind()
+    }
+    fn limits(&self) -> RigLimits {
+        self.inner.limits()
+    }
+    fn geometry(&self) -> RobotGeometry {
+        self.inner.geometry()
+    }
+    fn enable(&mut self) -> Result<(), RigError> {
+        self.inner.enable()
+    }
+    fn apply(&mut self, control: [f64; 2], period: f64) -> Result<(), RigError> {
+        self.inner.apply(control, period)
+    }
+    fn command_cables(&mut self, targets: [f64; 4], period: f64) -> Result<(), RigError> {
+        self.inner.command_cables(targets, period)
+    }
+    fn idle(&mut self, period: f64) -> Result<(), RigError> {
+        self.inner.idle(period)
+    }
+    fn sample(&mut self) -> Result<RigSample, RigError> {
+        let mut s = self.inner.sample()?;
+        s.truth = Some(
+            self.sim
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .truth(),
+        );
+        Ok(s)
+    }
+    fn stop(&mut self) -> Result<(), RigError> {
+        self.inner.stop()
+    }
+    fn estop(&mut self) -> Result<(), RigError> {
+        self.inner.estop()
+    }
+}
+
+/// Opens the rig `spec` names, configured by `config`.
+///
+/// # Errors
+/// [`RigError::Config`] for a bad spec or configuration; [`RigError::Bus`] if an interface or
+/// host cannot be opened.
+pub fn open(spec: &str, config: &RigConfig) -> Result<Box<dyn Rig>, RigError> {
+    config.validate()?;
+    let timeout = Duration::from_millis(config.connect_timeout_ms);
+    Ok(match RigSpec::parse(spec)? {
+        RigSpec::Plant => Box::new(PlantRig::new(
+            &config.plant_config()?,
+            RobotGeometry::default(),
+            config.seed,
+        )?),
+        RigSpec::Sim => Box::new(SimulatedDriverRig::open(config)?),
+        RigSpec::SocketCan { servo, imu } => {
+            let servo_bus: Box<dyn CanBus> = Box::new(SocketCanBus::open(&servo)?);
+            let imu_bus: Option<Box<dyn CanBus>> = if imu == servo {
+                None
+            } else {
+                Some(Box::new(SocketCanBus::open(&imu)?))
+            };
+            Box::new(driver_rig(
+                format!("socketcan:{servo},{imu}"),
+                config,
+                servo_bus,
+                imu_bus,
+                wall_clock(),
+            )?)
+        }
+        RigSpec::Socketcand { addr, servo, imu } => {
+            let servo_bus: Box<dyn CanBus> =
+                Box::new(SocketcandClient::connect(&addr, &servo, timeout)?);
+            let imu_bus: Option<Box<dyn CanBus>> = if imu == servo {
+                None
+            } else {
+                Some(Box::new(SocketcandClient::connect(&addr, &imu, timeout)?))
+            };
+            Box::new(driver_rig(
+                format!("socketcand:{addr}:{servo},{imu}"),
+                config,
+                servo_bus,
+                imu_bus,
+                wall_clock(),
+            )?)
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn specs_parse() {
+        assert_eq!(RigSpec::parse("sim").unwrap(), RigSpec::Sim);
+        assert_eq!(
+            RigSpec::parse("socketcan:can0").unwrap(),
+            RigSpec::SocketCan {
+                servo: "can0".into(),
+                imu: "can1".into()
+            }
+        );
+        assert_eq!(
+            RigSpec::parse("socketcand:10.0.0.2:29536:can0").unwrap(),
+            RigSpec::Socketcand {
+                addr: "10.0.0.2:29536".into(),
+                servo: "can0".into(),
+                imu: "can1".into()
+            }
+        );
+        assert_eq!(
+            RigSpec::parse("socketcand:[::1]:29536:can0,can0").unwrap(),
+            RigSpec::Socketcand {
+                addr: "[::1]:29536".into(),
+                servo: "can0".into(),
+                imu: "can0".into()
+            }
+        );
+        for bad in [
+            "",
+            "simulator",
+            "socketcan:",
+            "socketcand:host:can0",
+            "socketcan:a,b,c",
+        ] {
+            assert!(RigSpec::parse(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn configs_are_checked() {
+        let c = RigConfig {
+            servo_ids: [1, 2, 2, 4],
+            ..RigConfig::default()
+        };
+        assert!(c.validate().is_err());
+        let c = RigConfig {
+            plant: "moon".into(),
+            ..RigConfig::default()
+        };
+        assert!(c.validate().is_err());
+        let json = r#"{"servo":"cia402","servo_ids":[5,6,7,8]}"#;
+        let c: RigConfig = serde_json::from_str(json).unwrap();
+        assert_eq!(c.servo, ServoProtocol::Cia402);
+        assert!(serde_json::from_str::<RigConfig>(r#"{"servos":"sca"}"#).is_err());
+    }
+
+    #[test]
+    fn no_kernel_can_is_a_clear_error() {
+        match open("socketcan:cdcrtest0", &RigConfig::default()) {
+            Err(RigError::Bus(e)) => assert!(e.to_string().contains("cdcrtest0"), "{e}"),
+            Err(e) => panic!("{e}"),
+            Ok(_) => panic!("opened a CAN interface that does not exist"),
+        }
+    }
+}
