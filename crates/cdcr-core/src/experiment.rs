@@ -228,6 +228,31 @@ impl ExperimentConfig {
         self.plant.validate()
     }
 
+    /// Validates the configuration and builds what a run of it needs besides the plant: the
+    /// sampled reference (going on past the run's end, so the last steps predict the path, not
+    /// a stop) and the controller. The bridge and the rig crate run experiments on other
+    /// plants with these.
+    ///
+    /// # Errors
+    /// The first invalid parameter.
+    pub fn reference_and_controller(
+        &self,
+    ) -> Result<(ReferenceTrajectory, Box<dyn TrackingController>), CoreError> {
+        self.validate()?;
+        let lookahead = self.controller.horizon().prediction + 1;
+        let reference = ReferenceTrajectory::sample_with_lookahead(
+            &self.task,
+            &self.geometry,
+            self.period,
+            self.duration,
+            lookahead,
+        )?;
+        let controller =
+            self.controller
+                .build(self.geometry, self.period, self.controller_seed())?;
+        Ok((reference, controller))
+    }
+
     /// The seed of the controller's random stream.
     #[must_use]
     pub fn controller_seed(&self) -> u64 {
@@ -545,20 +570,7 @@ impl Experiment {
     /// # Errors
     /// The first invalid parameter.
     pub fn new(config: ExperimentConfig) -> Result<Self, CoreError> {
-        config.validate()?;
-        // The task goes on past the run's end, so the last steps predict the path, not a stop.
-        let lookahead = config.controller.horizon().prediction + 1;
-        let reference = ReferenceTrajectory::sample_with_lookahead(
-            &config.task,
-            &config.geometry,
-            config.period,
-            config.duration,
-            lookahead,
-        )?;
-        let controller =
-            config
-                .controller
-                .build(config.geometry, config.period, config.controller_seed())?;
+        let (reference, controller) = config.reference_and_controller()?;
         let plant = SimulatedPlant::new(&config.plant, config.geometry, config.plant_seed())?;
         let log = RunLog {
             period: config.period,

@@ -18,7 +18,7 @@ use cdcr_core::plant::PlantConfig;
 
 use crate::error::RigError;
 use crate::imu::{ImuDriver, ImuMounting, ImuReading};
-use crate::rig::{Rig, RigLimits, RigSample, cable_targets_for};
+use crate::rig::{Rig, RigLimits, RigSample, cable_targets_for, check_period};
 use crate::servo::{Actuator, ServoReading, Spool};
 
 /// Where a sample interval cannot be read from the sensor's clock, the IMU is assumed to run
@@ -253,18 +253,6 @@ impl DriverRig {
             servo.poll()?;
         }
         self.take_imu()
-    }
-}
-
-fn check_period(period: f64) -> Result<(), RigError> {
-    if period.is_finite() && period > 0.0 && period <= 1.0 {
-        Ok(())
-    } else {
-        Err(RigError::OutOfRange {
-            what: "period",
-            value: period,
-            reason: "must be in (0, 1] s",
-        })
     }
 }
 

@@ -290,7 +290,11 @@ impl PlantRig {
     }
 }
 
-fn check_period(period: f64) -> Result<(), RigError> {
+/// Checks a control period is in (0, 1] s.
+///
+/// # Errors
+/// [`RigError::OutOfRange`] otherwise.
+pub fn check_period(period: f64) -> Result<(), RigError> {
     if period.is_finite() && period > 0.0 && period <= 1.0 {
         Ok(())
     } else {

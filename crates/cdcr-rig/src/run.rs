@@ -41,19 +41,7 @@ impl RigRun {
     /// # Errors
     /// The first invalid parameter.
     pub fn new(config: ExperimentConfig) -> Result<Self, CoreError> {
-        config.validate()?;
-        let lookahead = config.controller.horizon().prediction + 1;
-        let reference = ReferenceTrajectory::sample_with_lookahead(
-            &config.task,
-            &config.geometry,
-            config.period,
-            config.duration,
-            lookahead,
-        )?;
-        let controller =
-            config
-                .controller
-                .build(config.geometry, config.period, config.controller_seed())?;
+        let (reference, controller) = config.reference_and_controller()?;
         let log = RunLog {
             period: config.period,
             records: Vec::with_capacity(reference.steps()),

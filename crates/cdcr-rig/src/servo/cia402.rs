@@ -836,13 +836,13 @@ impl SdoRequest {
     /// bytes, [`DecodeError::Content`] for segmented or block transfers and unknown commands.
     pub fn decode(frame: &CanFrame) -> Result<(NodeId, Self), DecodeError> {
         const MESSAGE: &str = "SDO request";
-        let node = (!frame.is_extended())
-            .then(|| NodeId::from_cob_id(frame.id(), SDO_REQUEST_BASE))
-            .flatten()
-            .ok_or(DecodeError::UnknownId(*frame))?;
-        let [cmd, i0, i1, subindex, d0, d1, d2, d3] = eight(frame, MESSAGE)?;
-        let index = u16::from_le_bytes([i0, i1]);
-        let d = [d0, d1, d2, d3];
+        let SdoFields {
+            node,
+            cmd,
+            index,
+            subindex,
+            data: d,
+        } = SdoFields::decode(frame, SDO_REQUEST_BASE, MESSAGE)?;
         let request = match cmd >> 5 {
             1 => Self::Download {
                 index,
@@ -858,6 +858,33 @@ impl SdoRequest {
             _ => return Err(unsupported(cmd, MESSAGE)),
         };
         Ok((node, request))
+    }
+}
+
+/// The fields every expedited SDO frame has, whichever way it goes.
+struct SdoFields {
+    node: NodeId,
+    cmd: u8,
+    index: u16,
+    subindex: u8,
+    data: [u8; 4],
+}
+
+impl SdoFields {
+    /// The fields of an SDO frame on `base + node`.
+    fn decode(frame: &CanFrame, base: u32, message: &'static str) -> Result<Self, DecodeError> {
+        let node = (!frame.is_extended())
+            .then(|| NodeId::from_cob_id(frame.id(), base))
+            .flatten()
+            .ok_or(DecodeError::UnknownId(*frame))?;
+        let [cmd, i0, i1, subindex, d0, d1, d2, d3] = eight(frame, message)?;
+        Ok(Self {
+            node,
+            cmd,
+            index: u16::from_le_bytes([i0, i1]),
+            subindex,
+            data: [d0, d1, d2, d3],
+        })
     }
 }
 
@@ -947,13 +974,13 @@ impl SdoResponse {
     /// bytes, [`DecodeError::Content`] for segmented or block transfers and unknown commands.
     pub fn decode(frame: &CanFrame) -> Result<(NodeId, Self), DecodeError> {
         const MESSAGE: &str = "SDO response";
-        let node = (!frame.is_extended())
-            .then(|| NodeId::from_cob_id(frame.id(), SDO_RESPONSE_BASE))
-            .flatten()
-            .ok_or(DecodeError::UnknownId(*frame))?;
-        let [cmd, i0, i1, subindex, d0, d1, d2, d3] = eight(frame, MESSAGE)?;
-        let index = u16::from_le_bytes([i0, i1]);
-        let d = [d0, d1, d2, d3];
+        let SdoFields {
+            node,
+            cmd,
+            index,
+            subindex,
+            data: d,
+        } = SdoFields::decode(frame, SDO_RESPONSE_BASE, MESSAGE)?;
         let response = match cmd >> 5 {
             2 => Self::Uploaded {
                 index,
