@@ -556,6 +556,36 @@ mod tests {
     }
 
     #[test]
+    fn the_sim_rig_moves_in_real_time_through_its_drivers() {
+        for servo in [ServoProtocol::Sca, ServoProtocol::Cia402] {
+            let config = RigConfig {
+                servo,
+                ..RigConfig::default()
+            };
+            let mut rig = open("sim", &config).unwrap();
+            assert_eq!(rig.kind(), "sim");
+            assert!(rig.apply([0.5, 0.0], 0.05).is_err(), "not enabled");
+            rig.enable().unwrap();
+            for _ in 0..10 {
+                rig.apply([1.0, 0.0], 0.05).unwrap();
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let s = rig.sample().unwrap();
+            let truth = s.truth.unwrap();
+            assert!(truth[3] > 0.2, "{servo:?} bent: {s:?}");
+            assert!((s.estimate[3] - truth[3]).abs() < 0.1, "{s:?}");
+            assert!(s.servos.iter().all(|r| r.enabled), "{s:?}");
+            rig.estop().unwrap();
+            assert!(
+                rig.apply([0.5, 0.0], 0.05).is_err(),
+                "latched until enabled"
+            );
+            let s = rig.sample().unwrap();
+            assert!(s.servos.iter().all(|r| !r.enabled), "{s:?}");
+        }
+    }
+
+    #[test]
     fn no_kernel_can_is_a_clear_error() {
         match open("socketcan:cdcrtest0", &RigConfig::default()) {
             Err(RigError::Bus(e)) => assert!(e.to_string().contains("cdcrtest0"), "{e}"),
