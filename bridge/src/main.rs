@@ -1,0 +1,143 @@
+//! The `cdcr-bridge` binary: flags, the token, logging, and a clean stop on Ctrl-C.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use cdcr_bridge::lease::Token;
+use cdcr_bridge::rig_select::{RigOptions, open_rig};
+use cdcr_bridge::{Bridge, BridgeConfig};
+use clap::Parser;
+
+/// The environment variable that can hold the operator token.
+const TOKEN_ENV: &str = "CDCR_BRIDGE_TOKEN";
+
+/// Serve the cdcr page and drive a rig over a WebSocket: one operator, many viewers.
+#[derive(Debug, Parser)]
+#[command(name = "cdcr-bridge", version)]
+struct Args {
+    /// The rig: sim, socketcan:IFACE, or socketcand:HOST:PORT:IFACE.
+    #[arg(long, default_value = "sim")]
+    rig: String,
+    /// Address to listen on. Loopback by default: anything else lets the network in.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    bind: SocketAddr,
+    /// Read the operator token from this file (else $CDCR_BRIDGE_TOKEN, else a random one is
+    /// generated and printed).
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// The run log (SQLite).
+    #[arg(long, default_value = "cdcr-runs.sqlite")]
+    db: PathBuf,
+    /// Stop the rig and release the lease when the operator is silent this long, ms.
+    #[arg(long, default_value_t = 300)]
+    heartbeat_timeout_ms: u64,
+    /// The built page to serve at / (web/ with web/pkg built by scripts/wasm-bundle.sh).
+    #[arg(long, default_value = "web")]
+    web_dir: PathBuf,
+    /// Telemetry publishing rate (and each client's highest), Hz.
+    #[arg(long, default_value_t = 50.0)]
+    telemetry_hz: f64,
+    /// Control period when no experiment runs, ms.
+    #[arg(long, default_value_t = 20.0)]
+    idle_period_ms: f64,
+    /// Seed of the simulated rig's noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn token(args: &Args) -> Result<(Token, &'static str), String> {
+    if let Some(path) = &args.token_file {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read the token file {}: {e}", path.display()))?;
+        return Token::new(&text)
+            .map(|t| (t, "from the token file"))
+            .map_err(|e| e.to_string());
+    }
+    if let Ok(text) = std::env::var(TOKEN_ENV) {
+        return Token::new(&text)
+            .map(|t| (t, "from $CDCR_BRIDGE_TOKEN"))
+            .map_err(|e| format!("{TOKEN_ENV}: {e}"));
+    }
+    Token::generate()
+        .map(|t| (t, "generated"))
+        .map_err(|e| e.to_string())
+}
+
+#[allow(clippy::print_stdout, clippy::print_stderr)]
+async fn serve(args: Args) -> Result<(), String> {
+    let (token, source) = token(&args)?;
+    let rig = open_rig(&args.rig, &RigOptions { seed: args.seed }).map_err(|e| e.to_string())?;
+    if !(args.idle_period_ms.is_finite() && args.idle_period_ms > 0.0) {
+        return Err(format!(
+            "--idle-period-ms {} must be positive",
+            args.idle_period_ms
+        ));
+    }
+    let mut config = BridgeConfig::new(token.clone());
+    config.bind = args.bind;
+    config.db = args.db.clone();
+    config.web_dir = Some(args.web_dir.clone());
+    config.heartbeat_timeout = Duration::from_millis(args.heartbeat_timeout_ms);
+    config.telemetry_hz = args.telemetry_hz;
+    config.control.idle_period = args.idle_period_ms / 1e3;
+    if !args.bind.ip().is_loopback() {
+        tracing::warn!(
+            "listening on {}: anyone on that network can watch, and anyone with the token can \
+             drive the robot; the connection is not encrypted",
+            args.bind
+        );
+    }
+    let bridge = Bridge::start(config, rig)
+        .await
+        .map_err(|e| e.to_string())?;
+    let addr = bridge.local_addr();
+    println!(
+        "cdcr-bridge: rig {} on http://{addr}/ , run log {}",
+        args.rig,
+        args.db.display()
+    );
+    if source == "generated" {
+        println!("operator token (generated): {}", token.secret());
+        println!("operator URL: http://{addr}/?token={}", token.secret());
+    } else {
+        println!("operator token {source}");
+    }
+    if let Err(e) = tokio::signal::ctrl_c().await {
+        eprintln!("cdcr-bridge: cannot wait for Ctrl-C ({e}); stopping");
+    }
+    println!("cdcr-bridge: stopping the rig and closing the run log");
+    bridge.shutdown().await;
+    Ok(())
+}
+
+#[allow(clippy::print_stderr)]
+fn main() -> ExitCode {
+    let args = Args::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("cdcr-bridge: cannot start the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(serve(args)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("cdcr-bridge: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,820 @@
+//! The run log: every run, its samples at the control rate and the bridge's events, in one
+//! SQLite database (bundled SQLite, WAL journal).
+//!
+//! Writes go through a queue to one writer thread, which groups them into transactions and
+//! commits at least every [`COMMIT_INTERVAL`], so the control loop never waits for the disk and
+//! a `kill -9` loses at most the last interval's samples (WAL with `synchronous=NORMAL`: a
+//! committed transaction survives the process dying; a power cut may lose the last commits).
+//! Readers ([`list_runs`], [`export_csv`]) open their own connections, which WAL lets read
+//! while the writer writes.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime};
+
+use rusqlite::{Connection, OpenFlags, params};
+use serde::{Deserialize, Serialize};
+
+/// Longest time a written sample waits for its commit.
+pub const COMMIT_INTERVAL: Duration = Duration::from_millis(200);
+
+/// Entries the writer's queue holds; past that, samples are counted as lost (the disk is
+/// stalled far beyond anything a commit needs).
+pub const QUEUE_CAPACITY: usize = 1 << 16;
+
+/// The schema's version, in `meta`.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// The sample columns, in table and CSV order, with their units.
+pub const SAMPLE_COLUMNS: [&str; 36] = [
+    "k",
+    "t_s",
+    "wall_s",
+    "rig_time_s",
+    "ref_x_cm",
+    "ref_y_cm",
+    "ref_z_cm",
+    "ref_theta_rad",
+    "ref_alpha_rad",
+    "est_x_cm",
+    "est_y_cm",
+    "est_z_cm",
+    "est_theta_rad",
+    "est_alpha_rad",
+    "true_x_cm",
+    "true_y_cm",
+    "true_z_cm",
+    "true_theta_rad",
+    "true_alpha_rad",
+    "theta_dot_rad_s",
+    "alpha_dot_rad_s",
+    "dl1_cm",
+    "dl2_cm",
+    "dl3_cm",
+    "dl4_cm",
+    "target1_cm",
+    "target2_cm",
+    "target3_cm",
+    "target4_cm",
+    "error_cm",
+    "solver_us",
+    "iterations",
+    "cost",
+    "late_us",
+    "busy_us",
+    "deadline_misses",
+];
+
+/// A run-log failure.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RunLogError {
+    /// SQLite refused.
+    #[error("run log {path}: {source}")]
+    Sqlite {
+        /// The database file.
+        path: PathBuf,
+        /// SQLite's error.
+        source: rusqlite::Error,
+    },
+    /// A database written by a newer bridge.
+    #[error("run log {path} has schema version {found}; this bridge reads {expected}")]
+    Schema {
+        /// The database file.
+        path: PathBuf,
+        /// Its version.
+        found: u32,
+        /// This build's.
+        expected: u32,
+    },
+    /// The writer thread could not be started.
+    #[error("run log writer thread: {0}")]
+    Thread(std::io::Error),
+}
+
+/// One control step of a run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SampleRow {
+    /// The run.
+    pub run: i64,
+    /// Step index from 0.
+    pub k: u64,
+    /// Run time `k·T`, s.
+    pub t: f64,
+    /// Wall-clock time of the tick, Unix s.
+    pub wall: f64,
+    /// Rig time, s.
+    pub rig_time: f64,
+    /// Reference `s_d(k)`, cm and rad.
+    pub reference: [f64; 5],
+    /// The estimate given to the controller, cm and rad.
+    pub estimate: [f64; 5],
+    /// The true state on a simulated rig.
+    pub truth: Option<[f64; 5]>,
+    /// The control applied, rad/s.
+    pub control: [f64; 2],
+    /// Cable length changes from the encoders, cm.
+    pub cables: [f64; 4],
+    /// Cable targets, cm.
+    pub cable_targets: [f64; 4],
+    /// Tracking error, cm.
+    pub error_cm: f64,
+    /// Controller step time, µs.
+    pub solver_us: f64,
+    /// Optimiser iterations.
+    pub iterations: u32,
+    /// Optimiser cost.
+    pub cost: f64,
+    /// Tick lateness, µs.
+    pub late_us: f64,
+    /// Tick work time, µs.
+    pub busy_us: f64,
+    /// The loop's deadline misses so far.
+    pub deadline_misses: u64,
+}
+
+/// What the writer records.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LogEntry {
+    /// A run began.
+    RunStarted {
+        /// Its id (from [`RunLogWriter::next_run_id`]).
+        id: i64,
+        /// The configuration as JSON.
+        config: String,
+        /// The rig kind.
+        rig: String,
+        /// Task name.
+        task: String,
+        /// Controller name.
+        controller: String,
+        /// Control period, s.
+        period: f64,
+        /// Steps planned.
+        steps: u64,
+        /// Unix s.
+        started_at: f64,
+    },
+    /// One step.
+    Sample(Box<SampleRow>),
+    /// A run ended.
+    RunFinished {
+        /// Its id.
+        id: i64,
+        /// Unix s.
+        ended_at: f64,
+        /// `completed`, `stopped`, `estopped`, `fault`, `aborted`.
+        status: String,
+        /// Mean tracking error, cm.
+        mean_error_cm: f64,
+    },
+    /// Something happened (e-stop, fault, lease change, stop).
+    Event {
+        /// The run it happened in.
+        run: Option<i64>,
+        /// Unix s.
+        at: f64,
+        /// Kind, e.g. `estop`, `fault`, `lease`.
+        kind: String,
+        /// Detail.
+        detail: String,
+    },
+}
+
+/// Unix time now, s.
+#[must_use]
+pub fn unix_now() -> f64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// The sending side of the log: cheap to clone, never blocks.
+#[derive(Clone, Debug)]
+pub struct RunLogWriter {
+    tx: SyncSender<Message>,
+    next_id: Arc<AtomicI64>,
+    current_run: Arc<AtomicI64>,
+    lost: Arc<AtomicU64>,
+}
+
+impl RunLogWriter {
+    /// A fresh run id.
+    #[must_use]
+    pub fn next_run_id(&self) -> i64 {
+        self.next_id.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// Marks `run` as the one in progress (events without a run are attached to it).
+    pub fn set_current_run(&self, run: Option<i64>) {
+        self.current_run.store(run.unwrap_or(0), Ordering::Relaxed);
+    }
+
+    /// The run in progress.
+    #[must_use]
+    pub fn current_run(&self) -> Option<i64> {
+        Some(self.current_run.load(Ordering::Relaxed)).filter(|&r| r > 0)
+    }
+
+    /// Queues an entry; counts it as lost if the queue is full or the writer has stopped.
+    pub fn send(&self, entry: LogEntry) {
+        match self.tx.try_send(Message::Entry(entry)) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
+                self.lost.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Records an event in the current run.
+    pub fn event(&self, kind: &str, detail: impl Into<String>) {
+        self.send(LogEntry::Event {
+            run: self.current_run(),
+            at: unix_now(),
+            kind: kind.to_owned(),
+            detail: detail.into(),
+        });
+    }
+
+    /// Entries that could not be queued.
+    #[must_use]
+    pub fn lost(&self) -> u64 {
+        self.lost.load(Ordering::Relaxed)
+    }
+}
+
+/// What the writer thread receives.
+#[derive(Debug)]
+enum Message {
+    Entry(LogEntry),
+    /// Commit and end, whoever still holds a writer.
+    Close,
+}
+
+/// The open run log: its writer thread and its path.
+#[derive(Debug)]
+pub struct RunLog {
+    path: PathBuf,
+    writer: RunLogWriter,
+    thread: Option<JoinHandle<()>>,
+}
+
+fn sqlite(path: &Path) -> impl Fn(rusqlite::Error) -> RunLogError + '_ {
+    move |source| RunLogError::Sqlite {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS runs(
+    id INTEGER PRIMARY KEY,
+    config TEXT NOT NULL,
+    rig TEXT NOT NULL,
+    task TEXT NOT NULL,
+    controller TEXT NOT NULL,
+    period REAL NOT NULL,
+    steps INTEGER NOT NULL,
+    started_at REAL NOT NULL,
+    ended_at REAL,
+    status TEXT NOT NULL,
+    mean_error_cm REAL
+);
+CREATE TABLE IF NOT EXISTS events(
+    id INTEGER PRIMARY KEY,
+    run INTEGER,
+    at REAL NOT NULL,
+    kind TEXT NOT NULL,
+    detail TEXT NOT NULL
+);
+";
+
+fn samples_table() -> String {
+    let mut sql = String::from("CREATE TABLE IF NOT EXISTS samples(run INTEGER NOT NULL");
+    for c in SAMPLE_COLUMNS {
+        let kind = match c {
+            "k" | "iterations" | "deadline_misses" => "INTEGER NOT NULL",
+            c if c.starts_with("true_") => "REAL",
+            _ => "REAL NOT NULL",
+        };
+        let _ = write!(sql, ", {c} {kind}");
+    }
+    sql.push_str(", PRIMARY KEY(run, k)) WITHOUT ROWID;");
+    sql
+}
+
+fn insert_sample_sql() -> String {
+    format!(
+        "INSERT OR REPLACE INTO samples(run, {}) VALUES (?{})",
+        SAMPLE_COLUMNS.join(", "),
+        ", ?".repeat(SAMPLE_COLUMNS.len())
+    )
+}
+
+impl RunLog {
+    /// Opens (creating if needed) the database at `path`, marks runs a previous bridge left
+    /// `running` as `interrupted`, and starts the writer thread.
+    ///
+    /// # Errors
+    /// [`RunLogError`] if the file cannot be opened or has a newer schema.
+    pub fn open(path: &Path) -> Result<Self, RunLogError> {
+        let err = sqlite(path);
+        let conn = Connection::open(path).map_err(&err)?;
+        conn.pragma_update(None, "journal_mode", "WAL")
+            .map_err(&err)?;
+        conn.pragma_update(None, "synchronous", "NORMAL")
+            .map_err(&err)?;
+        conn.busy_timeout(Duration::from_secs(5)).map_err(&err)?;
+        conn.execute_batch(SCHEMA).map_err(&err)?;
+        conn.execute_batch(&samples_table()).map_err(&err)?;
+        let found: Option<String> = conn
+            .query_row(
+                "SELECT value FROM meta WHERE key = 'schema_version'",
+                [],
+                |r| r.get(0),
+            )
+            .map_or_else(
+                |e| match e {
+                    rusqlite::Error::QueryReturnedNoRows => Ok(None),
+                    e => Err(e),
+                },
+                |v| Ok(Some(v)),
+            )
+            .map_err(&err)?;
+        match found.map(|v| v.parse::<u32>()) {
+            None => {
+                conn.execute(
+                    "INSERT INTO meta(key, value) VALUES ('schema_version', ?1)",
+                    [SCHEMA_VERSION.to_string()],
+                )
+                .map_err(&err)?;
+            }
+            Some(Ok(SCHEMA_VERSION)) => {}
+            Some(Ok(found)) => {
+                return Err(RunLogError::Schema {
+                    path: path.to_owned(),
+                    found,
+                    expected: SCHEMA_VERSION,
+                });
+            }
+            Some(Err(_)) => {
+                return Err(RunLogError::Schema {
+                    path: path.to_owned(),
+                    found: 0,
+                    expected: SCHEMA_VERSION,
+                });
+            }
+        }
+        conn.execute(
+            "UPDATE runs SET status = 'interrupted',
+                 ended_at = (SELECT MAX(wall_s) FROM samples WHERE samples.run = runs.id)
+             WHERE status = 'running'",
+            [],
+        )
+        .map_err(&err)?;
+        let max_id: i64 = conn
+            .query_row("SELECT COALESCE(MAX(id), 0) FROM runs", [], |r| r.get(0))
+            .map_err(&err)?;
+        let (tx, rx) = std::sync::mpsc::sync_channel(QUEUE_CAPACITY);
+        let writer = RunLogWriter {
+            tx,
+            next_id: Arc::new(AtomicI64::new(max_id + 1)),
+            current_run: Arc::new(AtomicI64::new(0)),
+            lost: Arc::new(AtomicU64::new(0)),
+        };
+        let thread_path = path.to_owned();
+        let thread = std::thread::Builder::new()
+            .name("cdcr-runlog".into())
+            .spawn(move || write_loop(&conn, &thread_path, &rx))
+            .map_err(RunLogError::Thread)?;
+        Ok(Self {
+            path: path.to_owned(),
+            writer,
+            thread: Some(thread),
+        })
+    }
+
+    /// The database file.
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// A handle to send entries.
+    #[must_use]
+    pub fn writer(&self) -> RunLogWriter {
+        self.writer.clone()
+    }
+
+    /// Commits everything queued so far and stops the writer; entries sent afterwards through
+    /// other handles are counted as lost.
+    pub fn close(mut self) {
+        self.finish();
+    }
+
+    fn finish(&mut self) {
+        if let Some(thread) = self.thread.take() {
+            // A blocking send: the queue may be full, and the writer is draining it.
+            let _ = self.writer.tx.send(Message::Close);
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for RunLog {
+    fn drop(&mut self) {
+        self.finish();
+    }
+}
+
+fn write_loop(conn: &Connection, path: &Path, rx: &Receiver<Message>) {
+    let insert_sample = insert_sample_sql();
+    let mut open_transaction = false;
+    let mut last_commit = Instant::now();
+    let commit = |open: &mut bool, last: &mut Instant| {
+        if *open {
+            if let Err(e) = conn.execute_batch("COMMIT") {
+                tracing::error!(path = %path.display(), "run log commit failed: {e}");
+            }
+            *open = false;
+        }
+        *last = Instant::now();
+    };
+    loop {
+        let wait = if open_transaction {
+            COMMIT_INTERVAL.saturating_sub(last_commit.elapsed())
+        } else {
+            Duration::from_secs(3600)
+        };
+        match rx.recv_timeout(wait) {
+            Ok(Message::Entry(entry)) => {
+                if !open_transaction {
+                    if let Err(e) = conn.execute_batch("BEGIN") {
+                        tracing::error!(path = %path.display(), "run log: cannot begin: {e}");
+                        continue;
+                    }
+                    open_transaction = true;
+                    if last_commit.elapsed() > COMMIT_INTERVAL {
+                        // After a quiet spell, the first entry opens a new interval.
+                        last_commit = Instant::now();
+                    }
+                }
+                let urgent = !matches!(entry, LogEntry::Sample(_));
+                if let Err(e) = write_entry(conn, &insert_sample, &entry) {
+                    tracing::error!(path = %path.display(), "run log write failed: {e}");
+                }
+                if urgent || last_commit.elapsed() >= COMMIT_INTERVAL {
+                    commit(&mut open_transaction, &mut last_commit);
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => commit(&mut open_transaction, &mut last_commit),
+            Ok(Message::Close) | Err(RecvTimeoutError::Disconnected) => {
+                commit(&mut open_transaction, &mut last_commit);
+                break;
+            }
+        }
+    }
+}
+
+fn write_entry(conn: &Connection, insert_sample: &str, entry: &LogEntry) -> rusqlite::Result<()> {
+    match entry {
+        LogEntry::RunStarted {
+            id,
+            config,
+            rig,
+            task,
+            controller,
+            period,
+            steps,
+            started_at,
+        } => {
+            conn.prepare_cached(
+                "INSERT INTO runs(id, config, rig, task, controller, period, steps, started_at, \
+                 status) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, 'running')",
+            )?
+            .execute(params![
+                id,
+                config,
+                rig,
+                task,
+                controller,
+                period,
+                i64::try_from(*steps).unwrap_or(i64::MAX),
+                started_at
+            ])?;
+        }
+        LogEntry::Sample(s) => {
+            let mut values: Vec<rusqlite::types::Value> = Vec::with_capacity(37);
+            let int =
+                |v: u64| rusqlite::types::Value::Integer(i64::try_from(v).unwrap_or(i64::MAX));
+            let real = rusqlite::types::Value::Real;
+            values.push(rusqlite::types::Value::Integer(s.run));
+            values.push(int(s.k));
+            values.extend([s.t, s.wall, s.rig_time].map(real));
+            values.extend(s.reference.map(real));
+            values.extend(s.estimate.map(real));
+            match s.truth {
+                Some(truth) => values.extend(truth.map(real)),
+                None => values.extend([(); 5].map(|()| rusqlite::types::Value::Null)),
+            }
+            values.extend(s.control.map(real));
+            values.extend(s.cables.map(real));
+            values.extend(s.cable_targets.map(real));
+            values.extend([s.error_cm, s.solver_us].map(real));
+            values.push(int(u64::from(s.iterations)));
+            values.extend([s.cost, s.late_us, s.busy_us].map(real));
+            values.push(int(s.deadline_misses));
+            conn.prepare_cached(insert_sample)?
+                .execute(rusqlite::params_from_iter(values))?;
+        }
+        LogEntry::RunFinished {
+            id,
+            ended_at,
+            status,
+            mean_error_cm,
+        } => {
+            conn.prepare_cached(
+                "UPDATE runs SET ended_at = ?2, status = ?3, mean_error_cm = ?4 WHERE id = ?1",
+            )?
+            .execute(params![id, ended_at, status, mean_error_cm])?;
+        }
+        LogEntry::Event {
+            run,
+            at,
+            kind,
+            detail,
+        } => {
+            conn.prepare_cached(
+                "INSERT INTO events(run, at, kind, detail) VALUES (?1, ?2, ?3, ?4)",
+            )?
+            .execute(params![run, at, kind, detail])?;
+        }
+    }
+    Ok(())
+}
+
+/// A run as `GET /runs` lists it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// The run's id.
+    pub id: i64,
+    /// Task name.
+    pub task: String,
+    /// Controller name.
+    pub controller: String,
+    /// The rig it ran on.
+    pub rig: String,
+    /// Control period, s.
+    pub period: f64,
+    /// Steps planned.
+    pub steps: u64,
+    /// Samples recorded.
+    pub samples: u64,
+    /// Start, Unix s.
+    pub started_at: f64,
+    /// End, Unix s.
+    pub ended_at: Option<f64>,
+    /// `running`, `completed`, `stopped`, `estopped`, `fault`, `aborted`, `interrupted`.
+    pub status: String,
+    /// Mean tracking error, cm (when it ended).
+    pub mean_error_cm: Option<f64>,
+}
+
+fn open_reader(path: &Path) -> Result<Connection, RunLogError> {
+    let conn = Connection::open_with_flags(
+        path,
+        OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )
+    .map_err(sqlite(path))?;
+    conn.busy_timeout(Duration::from_secs(5))
+        .map_err(sqlite(path))?;
+    Ok(conn)
+}
+
+/// Every run, newest first.
+///
+/// # Errors
+/// [`RunLogError::Sqlite`].
+pub fn list_runs(path: &Path) -> Result<Vec<RunSummary>, RunLogError> {
+    let err = sqlite(path);
+    let conn = open_reader(path)?;
+    let mut statement = conn
+        .prepare(
+            "SELECT id, task, controller, rig, period, steps,
+                    (SELECT COUNT(*) FROM samples WHERE samples.run = runs.id),
+                    started_at, ended_at, status, mean_error_cm
+             FROM runs ORDER BY id DESC",
+        )
+        .map_err(&err)?;
+    let rows = statement
+        .query_map([], |r| {
+            Ok(RunSummary {
+                id: r.get(0)?,
+                task: r.get(1)?,
+                controller: r.get(2)?,
+                rig: r.get(3)?,
+                period: r.get(4)?,
+                steps: u64::try_from(r.get::<_, i64>(5)?).unwrap_or(0),
+                samples: u64::try_from(r.get::<_, i64>(6)?).unwrap_or(0),
+                started_at: r.get(7)?,
+                ended_at: r.get(8)?,
+                status: r.get(9)?,
+                mean_error_cm: r.get(10)?,
+            })
+        })
+        .map_err(&err)?;
+    rows.collect::<Result<Vec<_>, _>>().map_err(err)
+}
+
+/// Run `id`'s samples as CSV (header: [`SAMPLE_COLUMNS`]; empty cells where the rig has no
+/// true state), or `None` for an unknown run.
+///
+/// # Errors
+/// [`RunLogError::Sqlite`].
+pub fn export_csv(path: &Path, id: i64) -> Result<Option<String>, RunLogError> {
+    let err = sqlite(path);
+    let conn = open_reader(path)?;
+    let exists: i64 = conn
+        .query_row("SELECT COUNT(*) FROM runs WHERE id = ?1", [id], |r| {
+            r.get(0)
+        })
+        .map_err(&err)?;
+    if exists == 0 {
+        return Ok(None);
+    }
+    let mut statement = conn
+        .prepare(&format!(
+            "SELECT {} FROM samples WHERE run = ?1 ORDER BY k",
+            SAMPLE_COLUMNS.join(", ")
+        ))
+        .map_err(&err)?;
+    let mut out = SAMPLE_COLUMNS.join(",");
+    out.push('\n');
+    let mut rows = statement.query([id]).map_err(&err)?;
+    while let Some(row) = rows.next().map_err(&err)? {
+        for i in 0..SAMPLE_COLUMNS.len() {
+            if i > 0 {
+                out.push(',');
+            }
+            match row.get_ref(i).map_err(&err)? {
+                rusqlite::types::ValueRef::Integer(v) => {
+                    let _ = write!(out, "{v}");
+                }
+                rusqlite::types::ValueRef::Real(v) => {
+                    let _ = write!(out, "{v}");
+                }
+                _ => {}
+            }
+        }
+        out.push('\n');
+    }
+    Ok(Some(out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(run: i64, k: u64) -> SampleRow {
+        #[allow(clippy::cast_precision_loss)]
+        let t = k as f64 * 0.05;
+        SampleRow {
+            run,
+            k,
+            t,
+            wall: 1.0e9 + t,
+            rig_time: t,
+            reference: [1.0, 2.0, 3.0, 0.5, 0.25],
+            estimate: [1.5; 5],
+            truth: (k % 2 == 0).then_some([2.0; 5]),
+            control: [0.1, -0.2],
+            cables: [0.0; 4],
+            cable_targets: [0.5; 4],
+            error_cm: 0.75,
+            solver_us: 12.0,
+            iterations: 7,
+            cost: 3.5,
+            late_us: 20.0,
+            busy_us: 30.0,
+            deadline_misses: 0,
+        }
+    }
+
+    #[test]
+    fn runs_are_written_listed_and_exported() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("runs.sqlite");
+        let log = RunLog::open(&path).unwrap();
+        let w = log.writer();
+        let id = w.next_run_id();
+        assert_eq!(id, 1);
+        w.send(LogEntry::RunStarted {
+            id,
+            config: "{}".into(),
+            rig: "sim".into(),
+            task: "circle".into(),
+            controller: "mpc".into(),
+            period: 0.05,
+            steps: 3,
+            started_at: 1.0e9,
+        });
+        w.set_current_run(Some(id));
+        for k in 0..3 {
+            w.send(LogEntry::Sample(Box::new(sample(id, k))));
+        }
+        w.event("estop", "test");
+        w.send(LogEntry::RunFinished {
+            id,
+            ended_at: 1.0e9 + 1.0,
+            status: "completed".into(),
+            mean_error_cm: 0.75,
+        });
+        drop(w);
+        log.close();
+
+        let runs = list_runs(&path).unwrap();
+        assert_eq!(runs.len(), 1);
+        assert_eq!(runs[0].samples, 3);
+        assert_eq!(runs[0].status, "completed");
+        let csv = export_csv(&path, id).unwrap().unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 4);
+        assert_eq!(lines[0].split(',').count(), SAMPLE_COLUMNS.len());
+        assert!(lines[1].starts_with("0,0,"), "{}", lines[1]);
+        assert!(
+            lines[2].contains(",,,,,"),
+            "no truth at k = 1: {}",
+            lines[2]
+        );
+        assert_eq!(export_csv(&path, 99).unwrap(), None);
+        let conn = Connection::open(&path).unwrap();
+        let events: i64 = conn
+            .query_row("SELECT COUNT(*) FROM events WHERE run = 1", [], |r| {
+                r.get(0)
+            })
+            .unwrap();
+        assert_eq!(events, 1);
+    }
+
+    #[test]
+    fn a_reopened_log_marks_unfinished_runs_and_continues_ids() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("runs.sqlite");
+        let log = RunLog::open(&path).unwrap();
+        let w = log.writer();
+        let id = w.next_run_id();
+        w.send(LogEntry::RunStarted {
+            id,
+            config: "{}".into(),
+            rig: "sim".into(),
+            task: "circle".into(),
+            controller: "mpc".into(),
+            period: 0.05,
+            steps: 3,
+            started_at: 1.0e9,
+        });
+        w.send(LogEntry::Sample(Box::new(sample(id, 0))));
+        drop(w);
+        log.close();
+        let log = RunLog::open(&path).unwrap();
+        assert_eq!(log.writer().next_run_id(), 2);
+        let runs = list_runs(&path).unwrap();
+        assert_eq!(runs[0].status, "interrupted");
+        assert_eq!(runs[0].ended_at, Some(1.0e9));
+    }
+
+    #[test]
+    fn samples_are_committed_within_the_interval() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("runs.sqlite");
+        let log = RunLog::open(&path).unwrap();
+        let w = log.writer();
+        let id = w.next_run_id();
+        w.send(LogEntry::RunStarted {
+            id,
+            config: "{}".into(),
+            rig: "sim".into(),
+            task: "circle".into(),
+            controller: "mpc".into(),
+            period: 0.05,
+            steps: 100,
+            started_at: 1.0e9,
+        });
+        for k in 0..10 {
+            w.send(LogEntry::Sample(Box::new(sample(id, k))));
+        }
+        // Without closing: another connection sees them once an interval has passed.
+        std::thread::sleep(COMMIT_INTERVAL * 3);
+        let conn = Connection::open(&path).unwrap();
+        let n: i64 = conn
+            .query_row("SELECT COUNT(*) FROM samples", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(n, 10);
+        drop(w);
+    }
+}
