@@ -222,15 +222,14 @@ impl ClientMessage {
             .map_err(|e| reject(ParseError::Malformed(format!("{kind}: {e}"))))?;
         // serde ignores extra fields of unit variants even with `deny_unknown_fields`: compare
         // with what the command's own fields are.
-        if let Ok(serde_json::Value::Object(known)) = serde_json::to_value(&command) {
-            if let Some((field, _)) = object
+        if let Ok(serde_json::Value::Object(known)) = serde_json::to_value(&command)
+            && let Some((field, _)) = object
                 .iter()
                 .find(|(field, value)| !value.is_null() && !known.contains_key(*field))
-            {
-                return Err(reject(ParseError::Malformed(format!(
-                    "{kind}: unknown field {field:?}"
-                ))));
-            }
+        {
+            return Err(reject(ParseError::Malformed(format!(
+                "{kind}: unknown field {field:?}"
+            ))));
         }
         Ok(Self { id, command })
     }

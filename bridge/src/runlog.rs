@@ -691,7 +691,7 @@ mod tests {
             rig_time: t,
             reference: [1.0, 2.0, 3.0, 0.5, 0.25],
             estimate: [1.5; 5],
-            truth: (k % 2 == 0).then_some([2.0; 5]),
+            truth: k.is_multiple_of(2).then_some([2.0; 5]),
             control: [0.1, -0.2],
             cables: [0.0; 4],
             cable_targets: [0.5; 4],

@@ -29,13 +29,18 @@ impl TestBridge {
     }
 
     pub async fn start_with(adjust: impl FnOnce(&mut BridgeConfig)) -> Self {
+        Self::start_seeded(7, adjust).await
+    }
+
+    /// A bridge whose simulated rig draws its noise from `seed`.
+    pub async fn start_seeded(seed: u64, adjust: impl FnOnce(&mut BridgeConfig)) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let mut config = BridgeConfig::new(Token::new(TOKEN).unwrap());
         config.bind = "127.0.0.1:0".parse().unwrap();
         config.db = dir.path().join("runs.sqlite");
         config.web_dir = None;
         adjust(&mut config);
-        let rig = open_rig("sim", &RigOptions { seed: 7 }).unwrap();
+        let rig = open_rig("sim", &RigOptions { seed }).unwrap();
         let bridge = Bridge::start(config, rig).await.unwrap();
         Self { bridge, dir }
     }
@@ -225,6 +230,25 @@ impl Client {
                         true
                     }
                 });
+            }
+        }
+    }
+
+    /// Everything received during `duration` (the inbox first), with when it was taken in.
+    pub async fn drain_for(&mut self, duration: Duration) -> Vec<(Instant, ServerMessage)> {
+        let now = Instant::now();
+        let mut out: Vec<(Instant, ServerMessage)> =
+            self.inbox.drain(..).map(|m| (now, m)).collect();
+        let until = now + duration;
+        loop {
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() || self.closed {
+                return out;
+            }
+            if self.pump(left).await
+                && let Some(m) = self.inbox.pop()
+            {
+                out.push((Instant::now(), m));
             }
         }
     }
