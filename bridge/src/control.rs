@@ -41,6 +41,10 @@ pub struct ControlConfig {
     pub idle_period: f64,
     /// How long before each deadline the thread stops sleeping and spins.
     pub spin: Duration,
+    /// Run the loop under the real-time `SCHED_FIFO` policy at this priority (1–99), so other
+    /// work on the machine cannot delay a tick; `None` keeps the normal scheduler. Needs root
+    /// or `CAP_SYS_NICE` (or an `rtprio` limit); if refused, the loop runs normally and says so.
+    pub realtime_priority: Option<u8>,
 }
 
 impl Default for ControlConfig {
@@ -48,8 +52,30 @@ impl Default for ControlConfig {
         Self {
             idle_period: 0.02,
             spin: Duration::from_micros(200),
+            realtime_priority: None,
         }
     }
+}
+
+/// Puts the calling thread under `SCHED_FIFO` at `priority`.
+#[cfg(unix)]
+fn make_realtime(priority: u8) -> Result<(), String> {
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    let value = ThreadPriorityValue::try_from(priority)?;
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| e.to_string())
+}
+
+#[cfg(not(unix))]
+fn make_realtime(_priority: u8) -> Result<(), String> {
+    Err("real-time scheduling is only supported on Unix".into())
 }
 
 /// What the loop can be asked to do.
@@ -395,6 +421,17 @@ pub fn spawn(
     let thread = std::thread::Builder::new()
         .name("cdcr-control".into())
         .spawn(move || {
+            let realtime = config
+                .realtime_priority
+                .is_some_and(|p| match make_realtime(p) {
+                    Ok(()) => true,
+                    Err(e) => {
+                        tracing::warn!(
+                            "control loop stays on the normal scheduler: SCHED_FIFO {p}: {e}"
+                        );
+                        false
+                    }
+                });
             ControlLoop {
                 rig,
                 kind,
@@ -415,7 +452,10 @@ pub fn spawn(
                     misses: 0,
                     last_late_us: 0.0,
                     last_busy_us: 0.0,
-                    status: LoopStatus::default(),
+                    status: LoopStatus {
+                        realtime,
+                        ..LoopStatus::default()
+                    },
                 },
                 fault: None,
                 tick: 0,

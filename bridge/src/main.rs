@@ -45,6 +45,13 @@ struct Args {
     /// Seed of the simulated rig's noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Run the control loop under SCHED_FIFO at this priority (1-99; needs root or
+    /// CAP_SYS_NICE).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+    realtime_priority: Option<u8>,
+    /// Kernel send buffer per connection, bytes (default: the system's).
+    #[arg(long)]
+    tcp_send_buffer: Option<usize>,
 }
 
 fn token(args: &Args) -> Result<(Token, &'static str), String> {
@@ -82,6 +89,8 @@ async fn serve(args: Args) -> Result<(), String> {
     config.heartbeat_timeout = Duration::from_millis(args.heartbeat_timeout_ms);
     config.telemetry_hz = args.telemetry_hz;
     config.control.idle_period = args.idle_period_ms / 1e3;
+    config.control.realtime_priority = args.realtime_priority;
+    config.tcp_send_buffer = args.tcp_send_buffer;
     if !args.bind.ip().is_loopback() {
         tracing::warn!(
             "listening on {}: anyone on that network can watch, and anyone with the token can \

@@ -486,6 +486,9 @@ pub struct LoopStatus {
     pub busy_us: f64,
     /// 99th-percentile work time since start, µs.
     pub busy_p99_us: f64,
+    /// Whether the loop runs under the real-time scheduler (`SCHED_FIFO`).
+    #[serde(default)]
+    pub realtime: bool,
 }
 
 /// The rig's state at one control tick.

@@ -59,6 +59,10 @@ pub struct BridgeConfig {
     pub telemetry_buffer: usize,
     /// Replies and events buffered for a client before it is disconnected.
     pub client_queue: usize,
+    /// The kernel send buffer of each connection, bytes (`None`: the system's default). A
+    /// small one keeps a slow client's telemetry fresh: the bridge drops old messages instead
+    /// of the kernel holding seconds of them.
+    pub tcp_send_buffer: Option<usize>,
     /// The control loop's settings.
     pub control: ControlConfig,
 }
@@ -77,6 +81,7 @@ impl BridgeConfig {
             telemetry_hz: 50.0,
             telemetry_buffer: 8,
             client_queue: 256,
+            tcp_send_buffer: None,
             control: ControlConfig::default(),
         }
     }
@@ -556,9 +561,15 @@ impl Bridge {
             tokio::spawn(watch_heartbeat(Arc::clone(&hub))),
         ];
         let app = router(Arc::clone(&hub), config.web_dir.as_deref());
-        let listener = listener.tap_io(|tcp| {
+        let send_buffer = config.tcp_send_buffer;
+        let listener = listener.tap_io(move |tcp| {
             if let Err(e) = tcp.set_nodelay(true) {
                 tracing::debug!("TCP_NODELAY: {e}");
+            }
+            if let Some(bytes) = send_buffer
+                && let Err(e) = socket2::SockRef::from(&*tcp).set_send_buffer_size(bytes)
+            {
+                tracing::debug!("SO_SNDBUF {bytes}: {e}");
             }
         });
         let mut stop = hub.shutdown.clone();

@@ -68,8 +68,11 @@ async fn a_viewer_is_refused_and_nothing_moves() {
     tokio::time::sleep(SECOND / 2).await;
     let after = viewer.fresh_telemetry().await;
     assert_eq!(after.mode, Mode::Idle);
+    // Nothing was commanded: the cable targets are where they were. (The true bend drifts a
+    // little on its own: the lab plant's disturbance, ~0.01 rad.)
+    assert_eq!(after.cable_targets_cm, before.cable_targets_cm);
     assert!(
-        (after.truth.unwrap()[3] - before.truth.unwrap()[3]).abs() < 1e-3,
+        (after.truth.unwrap()[3] - before.truth.unwrap()[3]).abs() < 0.02,
         "the robot moved: {before:?} → {after:?}"
     );
     bridge.bridge.shutdown().await;
@@ -433,7 +436,11 @@ async fn bad_messages_get_errors_change_nothing_and_the_connection_survives() {
     let after = operator.fresh_telemetry().await;
     assert_eq!(after.mode, Mode::Idle, "nothing started");
     assert_eq!(after.operator, Some(me), "still the operator");
-    assert!((after.truth.unwrap()[3] - before.truth.unwrap()[3]).abs() < 1e-3);
+    assert_eq!(
+        after.cable_targets_cm, before.cable_targets_cm,
+        "nothing commanded"
+    );
+    assert!((after.truth.unwrap()[3] - before.truth.unwrap()[3]).abs() < 0.02);
     // And the connection still works.
     operator
         .expect_ack(json!({"type": "jog", "theta": 0.2, "alpha": 0.0}))

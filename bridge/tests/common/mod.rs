@@ -322,10 +322,22 @@ impl Client {
         .await
     }
 
-    /// The next telemetry message received from now on (older ones are dropped).
-    pub async fn fresh_telemetry(&mut self) -> Telemetry {
+    /// Takes in what has arrived so far and drops its telemetry: what comes next is newer.
+    fn forget_telemetry(&mut self) {
+        loop {
+            match self.incoming.try_recv() {
+                Ok(Some(m)) => self.inbox.push(m),
+                Ok(None) => self.closed = true,
+                Err(_) => break,
+            }
+        }
         self.inbox
             .retain(|m| !matches!(m, ServerMessage::Telemetry(_)));
+    }
+
+    /// The next telemetry message received from now on (older ones are dropped).
+    pub async fn fresh_telemetry(&mut self) -> Telemetry {
+        self.forget_telemetry();
         self.take(Duration::from_secs(5), |m| match m {
             ServerMessage::Telemetry(t) => Some((**t).clone()),
             _ => None,
@@ -334,12 +346,13 @@ impl Client {
         .expect("telemetry")
     }
 
-    /// Telemetry until `pick` matches one, within `timeout`.
+    /// The first telemetry from now on that `pick` matches, within `timeout`.
     pub async fn telemetry_until(
         &mut self,
         timeout: Duration,
         mut pick: impl FnMut(&Telemetry) -> bool,
     ) -> Option<Telemetry> {
+        self.forget_telemetry();
         self.take(timeout, |m| match m {
             ServerMessage::Telemetry(t) if pick(t) => Some((**t).clone()),
             _ => None,
