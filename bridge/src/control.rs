@@ -706,14 +706,19 @@ impl ControlLoop {
         self.activity = Activity::Idle;
     }
 
-    /// Holds the rig where it is; a run ends with `status`.
+    /// Holds the rig where it is; a run ends with `status`. The stop is announced when
+    /// something was moving or when a client asked for it (the bridge's own stops of a robot
+    /// already at rest, e.g. on a lease change, pass silently).
     fn controlled_stop(&mut self, reason: &str, status: &str) {
+        let was_moving = !matches!(self.activity, Activity::Idle);
         let result = self.rig.stop();
         self.end_run(status);
-        self.runlog.event("stop", reason);
-        self.emit(Event::Stopped {
-            reason: reason.to_owned(),
-        });
+        if was_moving || reason == "command" {
+            self.runlog.event("stop", reason);
+            self.emit(Event::Stopped {
+                reason: reason.to_owned(),
+            });
+        }
         if let Err(e) = result {
             self.latch_estop(
                 None,
