@@ -400,6 +400,20 @@ struct ControlLoop {
     fault: Option<String>,
     tick: u64,
     last_sample: Option<RigSample>,
+    /// Set once the loop has stopped the rig on its way out.
+    finished: bool,
+}
+
+impl Drop for ControlLoop {
+    /// The last line of defence: a loop that ends without its orderly shutdown (a panic in a
+    /// controller or a driver) e-stops the rig as it unwinds.
+    fn drop(&mut self) {
+        if !self.finished {
+            self.shared.estop_latched.store(true, Ordering::Release);
+            let result = self.rig.estop();
+            tracing::error!("the control loop ended abnormally; rig e-stopped ({result:?})");
+        }
+    }
 }
 
 /// Starts the loop on its own thread; it enables the rig first.
@@ -460,6 +474,7 @@ pub fn spawn(
                 fault: None,
                 tick: 0,
                 last_sample: None,
+                finished: false,
             }
             .run();
         })?;
@@ -967,6 +982,7 @@ impl ControlLoop {
     }
 
     fn shutdown(&mut self) {
+        self.finished = true;
         let result = self.rig.stop();
         self.end_run("aborted");
         self.runlog.event("shutdown", "the bridge stopped");
@@ -979,7 +995,88 @@ impl ControlLoop {
 
 #[cfg(test)]
 mod tests {
+    use std::sync::atomic::AtomicBool;
+
+    use cdcr_core::kinematics::RobotGeometry;
+    use cdcr_rig::RigError;
+    use cdcr_rig::rig::RigLimits;
+
     use super::*;
+
+    /// A rig whose driver panics on the first motion command.
+    struct PanickingRig {
+        estopped: Arc<AtomicBool>,
+    }
+
+    impl Rig for PanickingRig {
+        fn kind(&self) -> String {
+            "panicking".into()
+        }
+        fn limits(&self) -> RigLimits {
+            RigLimits::for_robot(&RobotGeometry::default(), 5.0)
+        }
+        fn geometry(&self) -> RobotGeometry {
+            RobotGeometry::default()
+        }
+        fn enable(&mut self) -> Result<(), RigError> {
+            Ok(())
+        }
+        fn apply(&mut self, _: [f64; 2], _: f64) -> Result<(), RigError> {
+            panic!("a driver bug");
+        }
+        fn command_cables(&mut self, _: [f64; 4], _: f64) -> Result<(), RigError> {
+            Ok(())
+        }
+        fn idle(&mut self, _: f64) -> Result<(), RigError> {
+            Ok(())
+        }
+        fn sample(&mut self) -> Result<RigSample, RigError> {
+            Ok(RigSample::default())
+        }
+        fn stop(&mut self) -> Result<(), RigError> {
+            Ok(())
+        }
+        fn estop(&mut self) -> Result<(), RigError> {
+            self.estopped.store(true, Ordering::SeqCst);
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_panicking_loop_estops_the_rig() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = crate::runlog::RunLog::open(&dir.path().join("runs.sqlite")).unwrap();
+        let estopped = Arc::new(AtomicBool::new(false));
+        let rig = Box::new(PanickingRig {
+            estopped: Arc::clone(&estopped),
+        });
+        let policy = SafetyPolicy::new(rig.limits(), rig.geometry());
+        let shared = Arc::new(ControlShared::new(Duration::from_secs(5)));
+        shared.watchdog.feed(Instant::now());
+        let handle = spawn(
+            rig,
+            policy,
+            ControlConfig::default(),
+            Arc::clone(&shared),
+            log.writer(),
+        )
+        .unwrap();
+        handle
+            .commands
+            .send(ControlRequest {
+                command: ControlCommand::Jog {
+                    theta: 1.0,
+                    alpha: 0.0,
+                },
+                generation: Some(0),
+                received: Instant::now(),
+                reply: None,
+            })
+            .unwrap();
+        assert!(handle.thread.join().is_err(), "the loop panicked");
+        assert!(estopped.load(Ordering::SeqCst), "and e-stopped the rig");
+        assert!(shared.estop_latched.load(Ordering::SeqCst));
+    }
 
     #[test]
     fn the_histogram_finds_quantiles() {
