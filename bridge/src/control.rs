@@ -9,7 +9,7 @@
 //! not at the next tick; the last [`ControlConfig::spin`] before a deadline is spent spinning,
 //! for a punctual wake-up.
 //!
-//! Motion stops by itself when the operator's [`Watchdog`](crate::safety::Watchdog) runs out,
+//! Motion stops by itself when the operator's [`Watchdog`] runs out,
 //! and any rig error or failed check stops the rig (and e-stops it if the stop fails too).
 
 use std::sync::Arc;
