@@ -53,7 +53,14 @@ fn start(
     config.control.realtime_priority = realtime;
     // A small kernel buffer: the slow client lags within seconds instead of after megabytes.
     config.tcp_send_buffer = Some(16 * 1024);
-    let rig = open_rig("sim", &RigOptions { seed: 1 }).unwrap();
+    let rig = open_rig(
+        "sim",
+        &RigOptions {
+            seed: 1,
+            config: None,
+        },
+    )
+    .unwrap();
     server.block_on(Bridge::start(config, rig)).unwrap()
 }
 

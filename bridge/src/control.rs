@@ -18,10 +18,8 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use cdcr_core::controller::{Controller, TrackingController};
-use cdcr_core::error::CoreError;
-use cdcr_core::experiment::{ControllerSpec, ExperimentConfig};
-use cdcr_core::nmpc::NonlinearController;
+use cdcr_core::controller::TrackingController;
+use cdcr_core::experiment::ExperimentConfig;
 use cdcr_core::trajectory::ReferenceTrajectory;
 use cdcr_rig::rig::{Rig, RigSample};
 use tokio::sync::{oneshot, watch};
@@ -217,33 +215,6 @@ pub struct ControlHandle {
     pub events: tokio::sync::mpsc::Receiver<Event>,
     /// The thread.
     pub thread: JoinHandle<()>,
-}
-
-/// Builds the configured controller (the core's `ControllerSpec::build`, which is private to
-/// the core's runner).
-fn build_controller(config: &ExperimentConfig) -> Result<Box<dyn TrackingController>, CoreError> {
-    let seed = config.controller_seed();
-    Ok(match &config.controller {
-        ControllerSpec::Linear(c) => Box::new(Controller::new(
-            c.clone(),
-            config.geometry,
-            config.period,
-            seed,
-        )?),
-        ControllerSpec::Nonlinear(c) => Box::new(NonlinearController::new(
-            *c,
-            config.geometry,
-            config.period,
-            seed,
-        )?),
-        _ => {
-            return Err(CoreError::InvalidParameter {
-                name: "controller",
-                value: f64::NAN,
-                reason: "a controller kind this bridge does not know",
-            });
-        }
-    })
 }
 
 /// Lateness and work-time histogram: 1 µs bins to 1 ms, 10 µs to 11 ms, 1 ms to 1 s.
@@ -653,18 +624,10 @@ impl ControlLoop {
     }
 
     fn start(&mut self, config: ExperimentConfig) -> Result<ControlReply, ControlError> {
-        let lookahead = config.controller.horizon().prediction + 1;
-        let reference = ReferenceTrajectory::sample_with_lookahead(
-            &config.task,
-            &config.geometry,
-            config.period,
-            config.duration,
-            lookahead,
-        )
-        .map_err(|e| ControlError::Config(e.to_string()))?;
+        let (reference, controller) = config
+            .reference_and_controller()
+            .map_err(|e| ControlError::Config(e.to_string()))?;
         self.policy.check_experiment(&config, &reference)?;
-        let controller =
-            build_controller(&config).map_err(|e| ControlError::Config(e.to_string()))?;
         let id = self.runlog.next_run_id();
         let steps = reference.steps() as u64;
         self.runlog.send(LogEntry::RunStarted {

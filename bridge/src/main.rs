@@ -17,9 +17,14 @@ const TOKEN_ENV: &str = "CDCR_BRIDGE_TOKEN";
 #[derive(Debug, Parser)]
 #[command(name = "cdcr-bridge", version)]
 struct Args {
-    /// The rig: sim, socketcan:IFACE, or socketcand:HOST:PORT:IFACE.
+    /// The rig: sim, plant, socketcan:IFACE[,IMU_IFACE], or socketcand:HOST:PORT:BUS[,IMU_BUS]
+    /// (docs/rig.md).
     #[arg(long, default_value = "sim")]
     rig: String,
+    /// The rig's configuration as JSON (servo protocol and ids, spools, IMU identifiers,
+    /// estimator; docs/rig.md). Default: the lab rig.
+    #[arg(long)]
+    rig_config: Option<PathBuf>,
     /// Address to listen on. Loopback by default: anything else lets the network in.
     #[arg(long, default_value = "127.0.0.1:8080")]
     bind: SocketAddr,
@@ -75,7 +80,22 @@ fn token(args: &Args) -> Result<(Token, &'static str), String> {
 #[allow(clippy::print_stdout, clippy::print_stderr)]
 async fn serve(args: Args) -> Result<(), String> {
     let (token, source) = token(&args)?;
-    let rig = open_rig(&args.rig, &RigOptions { seed: args.seed }).map_err(|e| e.to_string())?;
+    let rig_config = match &args.rig_config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            Some(serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?)
+        }
+        None => None,
+    };
+    let rig = open_rig(
+        &args.rig,
+        &RigOptions {
+            seed: args.seed,
+            config: rig_config,
+        },
+    )
+    .map_err(|e| e.to_string())?;
     if !(args.idle_period_ms.is_finite() && args.idle_period_ms > 0.0) {
         return Err(format!(
             "--idle-period-ms {} must be positive",

@@ -40,7 +40,7 @@ impl TestBridge {
         config.db = dir.path().join("runs.sqlite");
         config.web_dir = None;
         adjust(&mut config);
-        let rig = open_rig("sim", &RigOptions { seed }).unwrap();
+        let rig = open_rig("sim", &RigOptions { seed, config: None }).unwrap();
         let bridge = Bridge::start(config, rig).await.unwrap();
         Self { bridge, dir }
     }

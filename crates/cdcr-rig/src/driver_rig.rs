@@ -8,6 +8,14 @@
 //! [`Spool`] and sent. Each [`Rig::sample`]: every servo is read (encoders → cable lengths),
 //! every IMU reading that arrived is handed to the estimator with the sensor's own sample time
 //! mapped onto the host clock, and the estimator gives the state.
+//!
+//! Near the straight pose the bending plane `α` means nothing (every `α` is the same shape)
+//! and its estimate is noise: a robot that rested a second has drifted a hundredth of a radian
+//! in some direction, and the estimator's `α` follows that. Used as is, it would point the
+//! first bend (eq 29 from that `α`) and the controller's first moves in a random direction.
+//! So below [`straight_theta`] the rig keeps its own `α`: 0 at the start (the simulated
+//! plant's convention), carried on by the commanded `α̇`; above it, the estimator's `α` on the
+//! `2π` branch nearest the held one.
 
 use cdcr_core::estimate::{Ekf, EstimatorConfig, Fusion, SensorModel, StateEstimator};
 use cdcr_core::kinematics::{
@@ -66,8 +74,16 @@ impl DriverRigConfig {
 }
 
 enum Estimator {
-    Encoders { alpha: f64 },
+    Encoders,
     Filter(Box<dyn StateEstimator + Send>),
+}
+
+/// The bend below which the estimated `α` is not used, rad: four standard deviations of the
+/// IMU's orientation error (where the estimators' bending-plane readings are fully faded in),
+/// and at least 1 mrad.
+#[must_use]
+pub fn straight_theta(sensors: &SensorModel) -> f64 {
+    (4.0 * sensors.orientation_noise).max(1e-3)
 }
 
 /// A clock in seconds, shared by whoever times the rig.
@@ -89,6 +105,8 @@ pub struct DriverRig {
     last_sensor_time: Option<f64>,
     clock_offset: Option<f64>,
     estimate: [f64; STATE_DIM],
+    alpha: f64,
+    straight: f64,
     imu_samples: u64,
 }
 
@@ -121,7 +139,7 @@ impl DriverRig {
             .validate()
             .map_err(|e| RigError::Config(e.to_string()))?;
         let estimator = match &config.estimator {
-            EstimatorConfig::Exact => Estimator::Encoders { alpha: 0.0 },
+            EstimatorConfig::Exact => Estimator::Encoders,
             EstimatorConfig::Ekf(s) => {
                 Estimator::Filter(Box::new(Ekf::new(*s, config.sensors, config.geometry)))
             }
@@ -130,6 +148,7 @@ impl DriverRig {
             }
         };
         let straight = tip_position(&config.geometry, JointState::default());
+        let straight_theta = straight_theta(&config.sensors);
         Ok(Self {
             kind: kind.into(),
             config,
@@ -145,6 +164,8 @@ impl DriverRig {
             last_sensor_time: None,
             clock_offset: None,
             estimate: [straight.x, straight.y, straight.z, 0.0, 0.0],
+            alpha: 0.0,
+            straight: straight_theta,
             imu_samples: 0,
         })
     }
@@ -230,22 +251,23 @@ impl DriverRig {
 
     fn update_estimate(&mut self) {
         let now = (self.clock)();
-        match &mut self.estimator {
+        let mut state = match &mut self.estimator {
             Estimator::Filter(filter) => {
                 filter.read_encoders(now, &self.encoders);
-                self.estimate = filter.estimate();
+                filter.estimate()
             }
-            Estimator::Encoders { alpha } => {
+            Estimator::Encoders => {
                 let joint = joint_from_cable_lengths(&self.config.geometry, self.encoders);
-                // At the straight pose α is undefined: the last one is kept.
-                if joint.theta > 1e-9 {
-                    *alpha = unwrap_angle(*alpha, joint.alpha);
-                }
-                let joint = JointState::new(joint.theta, *alpha);
                 let tip = tip_position(&self.config.geometry, joint);
-                self.estimate = [tip.x, tip.y, tip.z, joint.theta, *alpha];
+                [tip.x, tip.y, tip.z, joint.theta, joint.alpha]
             }
+        };
+        // The bending plane near straight: see the module documentation.
+        if state[3] >= self.straight {
+            self.alpha = unwrap_angle(self.alpha, state[4]);
         }
+        state[4] = self.alpha;
+        self.estimate = state;
     }
 
     fn poll_all(&mut self) -> Result<(), RigError> {
@@ -308,6 +330,9 @@ impl Rig for DriverRig {
             filter.command([scale * control[0], scale * control[1]]);
         }
         self.send_targets(targets)?;
+        if theta < self.straight {
+            self.alpha += period * scale * control[1];
+        }
         self.poll_all()
     }
 

@@ -65,6 +65,9 @@ pub struct RigConfig {
     pub seed: u64,
     /// How long a SocketCAN or socketcand connection may take to open, ms.
     pub connect_timeout_ms: u64,
+    /// Added to every reply, heartbeat and staleness timeout when the bus is reached through
+    /// socketcand, ms: TCP and the daemon's polling add latency a local bus does not have.
+    pub socketcand_extra_timeout_ms: u64,
 }
 
 impl Default for RigConfig {
@@ -79,11 +82,26 @@ impl Default for RigConfig {
             plant: "lab".into(),
             seed: 1,
             connect_timeout_ms: 2000,
+            socketcand_extra_timeout_ms: 100,
         }
     }
 }
 
 impl RigConfig {
+    /// This configuration with `extra` ms added to every device timeout.
+    #[must_use]
+    pub fn with_extra_timeouts(&self, extra: u64) -> Self {
+        let mut c = self.clone();
+        c.sca.reply_timeout_ms += extra;
+        c.sca.heartbeat_timeout_ms += extra;
+        c.sca.power_timeout_ms += extra;
+        c.cia402.sdo_timeout_ms += extra;
+        c.cia402.state_timeout_ms += extra;
+        c.cia402.heartbeat_timeout_ms += extra;
+        c.imu.staleness_limit_ms += extra;
+        c
+    }
+
     /// The plant preset.
     ///
     /// # Errors
@@ -478,6 +496,7 @@ pub fn open(spec: &str, config: &RigConfig) -> Result<Box<dyn Rig>, RigError> {
             )?)
         }
         RigSpec::Socketcand { addr, servo, imu } => {
+            let config = &config.with_extra_timeouts(config.socketcand_extra_timeout_ms);
             let servo_bus: Box<dyn CanBus> =
                 Box::new(SocketcandClient::connect(&addr, &servo, timeout)?);
             let imu_bus: Option<Box<dyn CanBus>> = if imu == servo {

@@ -10,22 +10,12 @@ use cdcr_rig::rig::Rig;
 use cdcr_rig::run::RigRun;
 use cdcr_rig::select::{DEVICE_STEP, RigConfig, ServoProtocol, SimulatedDriverRig};
 
-/// The paper's experiment on `plant`, without the rest before the run.
-///
-/// Why no rest: the pure simulation's rest is virtual (its robot waits perfectly straight
-/// while the estimator takes IMU samples, and the slow drift starts at `t = 0`); through the
-/// drivers the rest is physical, the drift bends the robot by ~0.01 rad in that second, and
-/// near straight that makes the estimated bending plane `α` arbitrary. The controller then
-/// spends the first seconds turning `α` toward the reference (it weights `α` errors whatever
-/// `θ` is), and the run's mean error triples. That is a property of the controller at the
-/// straight pose, not of the drivers, so both sides start without a rest here.
+/// The paper's experiment on `plant`.
 fn experiment(task: Task, plant: &str, seed: u64) -> ExperimentConfig {
-    let mut plant = PlantConfig::preset(plant).unwrap();
-    plant.rest_time = 0.0;
     ExperimentConfig::paper(
         task,
         ControllerSpec::from_name("qpso-mpc").unwrap(),
-        plant,
+        PlantConfig::preset(plant).unwrap(),
         seed,
     )
 }
@@ -70,8 +60,8 @@ fn compare(servo: ServoProtocol, plant: &str) {
         // A run that did nothing would also have a small ratio on a bad pure run: check
         // the tracking itself.
         assert!(drivers.mean_error_cm < 6.0, "{drivers:?}");
-        // The IMU reached the estimator: the run at 100 Hz.
-        let expected = config.duration * 100.0;
+        // The IMU reached the estimator: the rest and the run at 100 Hz.
+        let expected = (config.plant.rest_time + config.duration) * 100.0;
         assert!(
             imu_samples as f64 > 0.9 * expected,
             "{imu_samples} of ~{expected}"

@@ -25,12 +25,10 @@ fn the_circle_runs_through_socketcand_in_real_time() {
     assert!(rig.kind().starts_with("socketcand:"), "{}", rig.kind());
     rig.enable().unwrap();
 
-    let mut plant = PlantConfig::lab();
-    plant.rest_time = 0.0; // as in tests/closed_loop_drivers.rs
     let config = ExperimentConfig::paper(
         Task::Circle,
         ControllerSpec::from_name("qpso-mpc").unwrap(),
-        plant,
+        PlantConfig::lab(),
         4,
     );
     let (_, pure) = run(&config, &mut || 0.0).unwrap();
@@ -46,12 +44,14 @@ fn the_circle_runs_through_socketcand_in_real_time() {
             None => late += 1,
         }
     };
+    experiment.rest(rig.as_mut(), &mut pace).unwrap();
+    let run_start = Instant::now();
     while !experiment.is_finished() {
         experiment
             .step(rig.as_mut(), &mut || 0.0, &mut pace)
             .unwrap();
     }
-    let elapsed = start.elapsed().as_secs_f64();
+    let elapsed = run_start.elapsed().as_secs_f64();
     let sample = rig.sample().unwrap();
     rig.stop().unwrap();
     rig.estop().unwrap();
