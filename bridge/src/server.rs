@@ -623,7 +623,23 @@ impl Bridge {
     }
 }
 
+/// The header on every HTTP response that tells the page it is served by a bridge (the page's
+/// Rig panel looks for it before it opens `/ws`); its value is the protocol version.
+pub const BRIDGE_HEADER: &str = "x-cdcr-bridge";
+
 fn router(hub: Arc<Hub>, web_dir: Option<&std::path::Path>) -> Router {
+    router_of(hub, web_dir).layer(axum::middleware::map_response(
+        |mut response: Response| async move {
+            response.headers_mut().insert(
+                BRIDGE_HEADER,
+                axum::http::HeaderValue::from(PROTOCOL_VERSION),
+            );
+            response
+        },
+    ))
+}
+
+fn router_of(hub: Arc<Hub>, web_dir: Option<&std::path::Path>) -> Router {
     let router = Router::new()
         .route("/ws", get(websocket))
         .route("/runs", get(runs))

@@ -4,6 +4,7 @@ import init, { configToQuery, queryToConfig, paperConfig } from "../pkg/cdcr_was
 import { TASKS, CONTROLLERS, PLANTS, PARAMS, EXTRA, buildConfig, applyParams, paramsOf, extrasOf, checkParam, checkWork } from "./config.js";
 import { RobotView } from "./scene.js";
 import { Plots } from "./plots.js";
+import { initRig } from "./rig.js";
 
 const $ = (id) => document.getElementById(id);
 const COLORS = { "qpso-mpc": "#1f77b4", "pso-mpc": "#d62728", mpc: "#2ca02c", "qpso-nmpc": "#9467bd" };
@@ -408,6 +409,7 @@ async function main() {
     if (png) download(`cdcr-${$("png-plot").value}.png`, png);
   };
 
+  initRig({ view, experiment: () => experimentConfigs()?.configs[0] ?? null }).catch((e) => console.warn("rig panel:", e));
   const restored = restoreFromUrl();
   if (restored) tickOrder.splice(0, tickOrder.length, ...page.sharedOrder);
   await workerReady;

@@ -229,3 +229,13 @@ export class RobotView {
     states.forEach((s, i) => this.robots[i]?.pose(s[3], s[4]));
   }
 }
+
+// A robot for the Rig panel (rig.js), kept apart from setRobots' robots: hidden until posed.
+export function addPanelRobot(view, color, ghost) {
+  const robot = new Robot(view.scene, color, ghost);
+  robot.group.visible = false;
+  return {
+    pose(theta, alpha) { robot.pose(theta, alpha); robot.group.visible = true; view.dirty = true; },
+    hide() { if (robot.group.visible) { robot.group.visible = false; view.dirty = true; } },
+  };
+}

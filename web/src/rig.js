@@ -1,0 +1,491 @@
+// The Rig panel: the page connected to a cdcr-bridge (docs/protocol.md). Shown only when the
+// page is served by a bridge (its responses carry the `x-cdcr-bridge` header); from a static
+// host the panel stays hidden. It shows the connection and its round-trip time, takes and
+// releases the operator lease with the token, runs the page's current experiment on the rig
+// while the browser simulates the same configuration in its own worker (prediction against
+// measurement: a second robot in the 3D view and a plot), stops, e-stops (the button or
+// Escape, for anyone) and resets the e-stop; it reconnects by itself with backoff.
+//
+// State for the tests: window.cdcrRig.
+import uPlot from "uplot";
+import { addPanelRobot } from "./scene.js";
+
+const PROTOCOL_VERSION = 1;
+const RIG_COLOR = "#ff7f0e"; // the rig, measured (none of the controllers' colours)
+const PREDICTED_COLOR = "#17becf"; // the browser's simulation of the same experiment
+const HEARTBEAT_MS = 100; // while operator (rig-link.js): well under the bridge's 300 ms timeout
+const ALIVE_MS = 100; // the page tells the link it is alive this often
+const BACKOFF_MS = [500, 1000, 2000, 4000, 8000];
+const DRAW_MS = 100; // redraw the robots and the texts at most this often
+const PLOT_MS = 250; // and the plot
+
+const $ = (id) => document.getElementById(id);
+
+// The operator URL the bridge prints is `/?token=…`: take the token out of the address before
+// the page reads its query as a shared experiment (main.js), and so that Share never copies it.
+const urlToken = (() => {
+  const pairs = location.search.slice(1).split("&").filter(Boolean);
+  const token = pairs.find((p) => p.startsWith("token="));
+  if (token === undefined) return "";
+  const rest = pairs.filter((p) => !p.startsWith("token="));
+  history.replaceState(null, "", `${location.pathname}${rest.length ? `?${rest.join("&")}` : ""}${location.hash}`);
+  try { return decodeURIComponent(token.slice("token=".length)); } catch { return ""; }
+})();
+
+const rig = {
+  connection: "none", // none (no bridge) | connecting | connected | reconnecting
+  clientId: null,
+  hello: null,
+  role: "viewer", // viewer | operator
+  operator: null,
+  estop: false,
+  mode: null,
+  rttMs: null, // last heartbeat round trip
+  ageMs: null, // receipt − sent_at_ms of the last telemetry (one clock on loopback)
+  telemetryCount: 0,
+  state: null, // [x, y, z, θ, α] drawn for the rig: the truth where the rig reports it, else the estimate
+  tip: null,
+  run: null, // the run in the plot: {id, period, steps, measured: [], tips: [], predicted, config}
+  lastError: "",
+  reconnectInMs: null,
+  log: [], // events received, newest last (at most 50)
+};
+window.cdcrRig = rig;
+
+let link = null; // the worker holding the WebSocket (rig-link.js)
+let open = false; // the socket is open
+let attempt = 0; // failed connection attempts since the last hello
+let nextId = 1;
+const pending = new Map(); // id → {type, sentAt}
+let options = null; // {view, experiment}
+let robots = null; // {rig, predicted}
+let plot = null;
+let predictor = null; // the worker simulating the rig's experiment in the browser
+let drawQueued = false;
+let lastDraw = 0;
+let lastPlot = 0;
+
+// ---- start-up ----------------------------------------------------------------------------
+
+// Shows the panel if the page is served by a bridge. `experiment()` returns the page's current
+// experiment configuration object (or null, its problems shown by the page).
+export async function initRig({ view, experiment }) {
+  const section = $("rig");
+  if (!section) return;
+  options = { view, experiment };
+  const version = await bridgeVersion();
+  section.dataset.bridge = version === null ? "none" : String(version);
+  if (version === null) return; // a static host: no panel
+  build(section);
+  if (version !== String(PROTOCOL_VERSION)) {
+    setError(`This bridge speaks protocol ${version}; this page speaks ${PROTOCOL_VERSION}. Reload the page from the bridge.`);
+    return;
+  }
+  robots = { rig: addPanelRobot(view, RIG_COLOR, false), predicted: addPanelRobot(view, PREDICTED_COLOR, true) };
+  document.addEventListener("keydown", (e) => { if (e.key === "Escape") estop(); });
+  link = new Worker(new URL("./rig-link.js", import.meta.url), { type: "module" });
+  link.onmessage = ({ data }) => {
+    if (data.type === "open") open = true;
+    else if (data.type === "message") receive(data.message);
+    else if (data.type === "rtt") { rig.rttMs = data.ms; queueDraw(); }
+    else if (data.type === "closed") closed();
+  };
+  setInterval(alive, ALIVE_MS);
+  connect();
+}
+
+// The bridge's protocol version from the page's own response headers, or null.
+async function bridgeVersion() {
+  if (!location.protocol.startsWith("http")) return null;
+  try {
+    const response = await fetch(location.href, { method: "HEAD", cache: "no-store" });
+    return response.headers.get("x-cdcr-bridge");
+  } catch {
+    return null;
+  }
+}
+
+function build(section) {
+  section.hidden = false;
+  section.innerHTML = `
+    <h2 id="rig-title">Rig</h2>
+    <div class="rig-grid">
+      <div>
+        <p class="rig-line"><output id="rig-connection" role="status">connecting…</output>
+          <span id="rig-latency"></span></p>
+        <p class="rig-line" id="rig-who"></p>
+        <div class="buttons">
+          <label>operator token <input id="rig-token" type="password" autocomplete="off" spellcheck="false"></label>
+          <button id="rig-take" type="button">Take control</button>
+          <button id="rig-release" type="button">Release</button>
+        </div>
+        <div class="buttons">
+          <button id="rig-run" type="button">Run on rig</button>
+          <button id="rig-stop" type="button">Stop</button>
+          <button id="rig-reset" type="button">Reset e-stop</button>
+        </div>
+        <div id="rig-error" role="alert" hidden></div>
+      </div>
+      <div>
+        <button id="rig-estop" type="button" class="rig-estop" title="Escape also e-stops">E-STOP <small>(Esc)</small></button>
+        <p class="rig-line" id="rig-estop-state"></p>
+      </div>
+      <div>
+        <p class="rig-line" id="rig-status"></p>
+        <p class="rig-line legend-inline"><span><i style="background:${RIG_COLOR}"></i>rig (measured)</span>
+          <span><i style="background:${PREDICTED_COLOR}"></i>browser prediction</span></p>
+      </div>
+    </div>
+    <div id="rig-plot"></div>
+    <aside class="explain">
+      <h3>Prediction against measurement</h3>
+      <p>Run on rig sends the experiment above to the bridge; at the same time the browser simulates
+      the same configuration (its simulated robot included), so the rig's robot (orange) and the
+      browser's (pale teal) can be compared step by step. The bridge checks every command against the
+      rig's limits; the operator's page sends a heartbeat every ${HEARTBEAT_MS} ms, and the rig stops by
+      itself when they stop (the page closed, frozen for a second or cut off). Anyone may e-stop; only the operator resets it.</p>
+    </aside>`;
+  $("rig-token").value = urlToken;
+  $("rig-take").onclick = () => {
+    const token = $("rig-token").value.trim();
+    send("acquire_lease", token ? { token } : {});
+  };
+  $("rig-release").onclick = () => send("release_lease");
+  $("rig-run").onclick = runOnRig;
+  $("rig-stop").onclick = () => send("stop");
+  $("rig-reset").onclick = () => send("reset_estop");
+  $("rig-estop").onclick = estop;
+  draw();
+}
+
+// ---- the connection ------------------------------------------------------------------------
+
+function connect() {
+  const url = new URL("/ws", location.href);
+  url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
+  rig.connection = attempt ? "reconnecting" : "connecting";
+  rig.reconnectInMs = null;
+  draw();
+  open = false;
+  link.postMessage({ type: "connect", url: url.href });
+}
+
+function closed() {
+  open = false;
+  const wasOperator = rig.role === "operator";
+  rig.role = "viewer";
+  rig.clientId = null;
+  pending.clear();
+  if (rig.run?.status === "running") rig.run.status = "connection lost";
+  if (rig.connection === "connected" && wasOperator) {
+    setError("The connection to the bridge was lost: the bridge stopped the rig and released the lease.");
+  }
+  reconnectLater();
+}
+
+function reconnectLater() {
+  const delay = BACKOFF_MS[Math.min(attempt, BACKOFF_MS.length - 1)];
+  attempt++;
+  rig.connection = "reconnecting";
+  const until = performance.now() + delay;
+  const tick = () => {
+    rig.reconnectInMs = Math.max(0, until - performance.now());
+    draw();
+    if (rig.reconnectInMs <= 0) connect();
+    else setTimeout(tick, Math.min(250, rig.reconnectInMs));
+  };
+  tick();
+}
+
+// Sends a command; returns its id (or null when not connected).
+function send(type, fields = {}) {
+  if (!open || rig.connection !== "connected") {
+    setError(`Not connected to the bridge: ${type} was not sent.`);
+    return null;
+  }
+  const id = nextId++;
+  pending.set(id, { type, sentAt: performance.now() });
+  link.postMessage({ type: "send", message: { type, id, ...fields } });
+  return id;
+}
+
+// The page is alive: the link keeps sending heartbeats (operator) or pings (viewer). Called by
+// a timer and on every message received (timers are throttled in a hidden tab, messages not).
+let lastAlive = 0;
+let aliveAsOperator = false;
+function alive() {
+  const now = performance.now();
+  if (rig.role === "operator" && aliveAsOperator) rig.aliveGapMaxMs = Math.max(rig.aliveGapMaxMs ?? 0, now - lastAlive);
+  lastAlive = now;
+  aliveAsOperator = rig.role === "operator";
+  link.postMessage({ type: "alive", operator: aliveAsOperator });
+}
+
+function estop() {
+  const id = send("estop");
+  if (id !== null) rig.estopSentAt = performance.now();
+  else setError("Not connected to the bridge: the e-stop could not be sent. Use the rig's hardware stop.");
+}
+
+function receive(m) {
+  switch (m.type) {
+    case "hello":
+      if (m.protocol_version !== PROTOCOL_VERSION) {
+        setError(`The bridge speaks protocol ${m.protocol_version}; this page speaks ${PROTOCOL_VERSION}.`);
+        link.postMessage({ type: "close" });
+        link.onmessage = null;
+        rig.connection = "none";
+        break;
+      }
+      attempt = 0;
+      rig.hello = m;
+      rig.clientId = m.client_id;
+      rig.role = m.role;
+      rig.operator = m.operator;
+      rig.estop = m.estop_latched;
+      rig.connection = "connected";
+      alive();
+      break;
+    case "ack": {
+      pending.delete(m.id);
+      if (m.command === "acquire_lease") { rig.role = "operator"; rig.operator = rig.clientId; setError(""); }
+      if (m.command === "release_lease") rig.role = "viewer";
+      if (m.command === "start_experiment") startPrediction(m.run);
+      if (m.command === "reset_estop") setError("");
+      break;
+    }
+    case "error": {
+      const sent = pending.get(m.id);
+      pending.delete(m.id);
+      const what = sent ? `${sent.type} refused` : "The bridge refused a message";
+      setError(`${what} (${m.code}): ${m.reason}`);
+      break;
+    }
+    case "telemetry":
+      telemetry(m);
+      break;
+    case "event":
+      event(m);
+      break;
+    default:
+      break; // a newer bridge's message: ignored, as the protocol asks
+  }
+  if (performance.now() - lastAlive > ALIVE_MS / 2 || aliveAsOperator !== (rig.role === "operator")) alive();
+  queueDraw();
+}
+
+function event(m) {
+  rig.log.push(m);
+  if (rig.log.length > 50) rig.log.shift();
+  switch (m.event) {
+    case "lease":
+      rig.operator = m.operator;
+      rig.role = m.operator !== null && m.operator === rig.clientId ? "operator" : "viewer";
+      if (m.reason === "taken_over" && m.operator !== rig.clientId) setError("Another client took control with the token.");
+      if (m.reason === "heartbeat_timeout" && rig.role === "viewer" && rig.wasOperator) setError("The heartbeat ran out: the bridge stopped the rig and released the lease.");
+      break;
+    case "estop":
+      rig.estop = true;
+      rig.estopInfo = m;
+      break;
+    case "estop_reset":
+      rig.estop = false;
+      break;
+    case "fault":
+      setError(`Rig fault: ${m.reason}`);
+      break;
+    case "run_finished":
+      if (rig.run?.id === m.run) rig.run.status = m.status;
+      break;
+    default:
+      break;
+  }
+  rig.wasOperator = rig.role === "operator";
+}
+
+function telemetry(t) {
+  rig.telemetryCount++;
+  const age = Date.now() - t.sent_at_ms;
+  rig.ageMs = age >= 0 && age < 60_000 ? age : null;
+  rig.mode = t.mode;
+  rig.estop = t.estop_latched;
+  rig.operator = t.operator;
+  rig.role = t.operator !== null && t.operator === rig.clientId ? "operator" : "viewer";
+  rig.wasOperator = rig.role === "operator";
+  rig.clients = t.clients;
+  rig.fault = t.fault;
+  rig.state = t.truth ?? t.estimate;
+  rig.tip = rig.state.slice(0, 3);
+  rig.telemetry = t;
+  if (t.run) {
+    // A run someone else started is plotted too, measured only.
+    if (rig.run?.id !== t.run.id) newRun(t.run.id, t.loop.period_s, t.run.steps, null);
+    const run = rig.run;
+    run.k = t.run.k;
+    if (t.run.k < run.steps) {
+      run.measured[t.run.k] = t.tracking_error_cm;
+      run.tips[t.run.k] = rig.tip;
+    }
+  }
+}
+
+// ---- runs and the prediction ----------------------------------------------------------------
+
+function runOnRig() {
+  const config = options.experiment();
+  if (!config) { setError("The experiment above has problems (see the form): nothing was sent."); return; }
+  setError("");
+  rig.sentConfig = config;
+  send("start_experiment", { config });
+}
+
+function newRun(id, period, steps, config) {
+  rig.run = { id, period, steps, k: 0, measured: new Array(steps).fill(null), tips: [], predicted: null, config, status: "running" };
+  plot?.destroy();
+  plot = null;
+  lastPlot = 0;
+}
+
+// The bridge accepted the run: simulate the same configuration in the browser.
+function startPrediction(runId) {
+  const config = rig.sentConfig;
+  const steps = Math.floor(config.duration / config.period);
+  if (rig.run?.id !== runId) newRun(runId, config.period, steps, config);
+  else rig.run.config = config;
+  predictor ??= makePredictor();
+  predictor.postMessage({ type: "start", paused: false, runs: [{ controller: "prediction", json: JSON.stringify(config) }] });
+  predictor.runId = runId;
+}
+
+function makePredictor() {
+  const worker = new Worker(new URL("./worker.js", import.meta.url), { type: "module" });
+  worker.onmessage = ({ data }) => {
+    if (data.type === "result" && rig.run?.id === worker.runId) {
+      const { columns } = data.runs[0];
+      rig.run.predicted = { error: Array.from(columns.error), x: columns.x, y: columns.y, z: columns.z, theta: columns.theta, alpha: columns.alpha };
+      queueDraw();
+    } else if (data.type === "error") {
+      setError(`The browser's prediction failed: ${data.message}`);
+    }
+  };
+  return worker;
+}
+
+// ---- drawing -----------------------------------------------------------------------------
+
+function setError(message) {
+  rig.lastError = message;
+  const el = $("rig-error");
+  if (!el) return;
+  el.textContent = message;
+  el.hidden = !message;
+}
+
+function queueDraw() {
+  if (drawQueued) return;
+  drawQueued = true;
+  const wait = Math.max(0, DRAW_MS - (performance.now() - lastDraw));
+  setTimeout(() => requestAnimationFrame(() => { drawQueued = false; draw(); }), wait);
+}
+
+const fmt = (v, digits = 1) => (Number.isFinite(v) ? v.toFixed(digits) : "—");
+
+function draw() {
+  lastDraw = performance.now();
+  const section = $("rig");
+  if (!section || section.hidden) return;
+  section.dataset.connection = rig.connection;
+  section.dataset.role = rig.role;
+  section.dataset.estop = String(rig.estop);
+  const connection = {
+    connecting: "connecting…",
+    connected: `connected to ${rig.hello?.server ?? "the bridge"} (rig ${rig.hello?.rig?.kind ?? "?"})`,
+    reconnecting: rig.reconnectInMs === null ? "reconnecting…" : `disconnected: reconnecting in ${Math.ceil(rig.reconnectInMs / 1000)} s…`,
+    none: "no bridge",
+  }[rig.connection];
+  $("rig-connection").textContent = connection;
+  $("rig-latency").textContent = rig.connection === "connected" && rig.rttMs !== null
+    ? `round trip ${fmt(rig.rttMs)} ms${rig.ageMs !== null ? `, telemetry age ${fmt(rig.ageMs)} ms` : ""}`
+    : "";
+  const operator = rig.operator === null ? "nobody" : rig.operator === rig.clientId ? "you" : `client ${rig.operator}`;
+  $("rig-who").textContent = rig.connection === "connected"
+    ? `you are ${rig.role === "operator" ? "the operator" : "a viewer"} (client ${rig.clientId}); operator: ${operator}${rig.clients ? `; ${rig.clients} connected` : ""}`
+    : "";
+  const connected = rig.connection === "connected";
+  for (const id of ["rig-take", "rig-release", "rig-run", "rig-stop", "rig-reset", "rig-estop"]) $(id).disabled = !connected;
+  $("rig-release").disabled = !connected || rig.role !== "operator";
+  $("rig-estop-state").textContent = rig.estop
+    ? `E-STOP latched${rig.estopInfo ? ` (by client ${rig.estopInfo.by ?? "the bridge"}, actuators off in ${fmt(rig.estopInfo.latency_us, 0)} µs)` : ""}: the operator resets it`
+    : connected ? "e-stop clear" : "";
+  $("rig-estop-state").classList.toggle("latched", rig.estop);
+  drawStatus();
+  drawRobots();
+  if (performance.now() - lastPlot >= PLOT_MS) drawPlot();
+  else queueDraw();
+}
+
+function drawStatus() {
+  const run = rig.run;
+  const t = rig.telemetry;
+  let text = rig.mode ? `mode ${rig.mode}` : "";
+  if (rig.tip) text += `; tip (${rig.tip.map((v) => fmt(v)).join(", ")}) cm`;
+  if (run) {
+    text += `; run ${run.id}: step ${Math.min(run.k + 1, run.steps)} / ${run.steps}${run.status !== "running" ? ` (${run.status})` : ""}`;
+    if (t?.run?.id === run.id) text += `, mean error ${fmt(t.run.mean_error_cm, 2)} cm`;
+    const gap = predictionGap(run);
+    if (gap !== null) text += `; measured − predicted tip: ${fmt(gap, 2)} cm`;
+    else if (run.config && !run.predicted) text += "; predicting…";
+  }
+  if (rig.fault) text += `; fault: ${rig.fault}`;
+  $("rig-status").textContent = text;
+}
+
+// The distance between the measured and predicted tips at the run's current step, cm.
+function predictionGap(run) {
+  const p = run.predicted;
+  const tip = run.tips[run.k];
+  if (!p || !tip || run.k >= p.x.length) return null;
+  return Math.hypot(tip[0] - p.x[run.k], tip[1] - p.y[run.k], tip[2] - p.z[run.k]);
+}
+
+function drawRobots() {
+  if (!robots) return;
+  if (rig.state) robots.rig.pose(rig.state[3], rig.state[4]);
+  const run = rig.run;
+  const p = run?.predicted;
+  if (p && run.status === "running" && p.theta.length) {
+    const k = Math.min(run.k, p.theta.length - 1);
+    robots.predicted.pose(p.theta[k], p.alpha[k]);
+  } else if (!p || run.status !== "running") {
+    robots.predicted.hide();
+  }
+}
+
+// Measured against predicted tracking error over the run.
+function drawPlot() {
+  lastPlot = performance.now();
+  const run = rig.run;
+  if (!run) return;
+  const holder = $("rig-plot");
+  const x = Array.from({ length: run.steps }, (_, k) => k * run.period);
+  const predicted = run.predicted ? x.map((_, k) => run.predicted.error[k] ?? null) : x.map(() => null);
+  const data = [x, run.measured.slice(), predicted];
+  run.points = { measured: run.measured.filter((v) => v !== null).length, predicted: predicted.filter((v) => v !== null).length };
+  if (!plot) {
+    holder.replaceChildren();
+    plot = new uPlot({
+      title: `Run ${run.id}: tracking error, rig against the browser's prediction`,
+      width: Math.max(280, holder.clientWidth || 600),
+      height: 220,
+      scales: { x: { time: false } },
+      axes: [{ label: "time (s)" }, { label: "cm" }],
+      series: [
+        { label: "t (s)" },
+        { label: "rig (measured)", stroke: RIG_COLOR, width: 1.5, spanGaps: true, points: { show: false } },
+        { label: "browser (predicted)", stroke: PREDICTED_COLOR, width: 1.5, dash: [6, 4], points: { show: false } },
+      ],
+    }, data, holder);
+  } else {
+    plot.setData(data);
+  }
+}
