@@ -4,9 +4,11 @@ import init, { configToQuery, queryToConfig, paperConfig } from "../pkg/cdcr_was
 import { TASKS, CONTROLLERS, PLANTS, PARAMS, EXTRA, buildConfig, applyParams, paramsOf, extrasOf, checkParam, checkWork } from "./config.js";
 import { RobotView } from "./scene.js";
 import { Plots } from "./plots.js";
+import { SwarmView } from "./swarm.js";
 
 const $ = (id) => document.getElementById(id);
 const COLORS = { "qpso-mpc": "#1f77b4", "pso-mpc": "#d62728", mpc: "#2ca02c", "qpso-nmpc": "#9467bd" };
+const SWARMS = ["qpso-mpc", "pso-mpc", "qpso-nmpc"]; // the controllers that optimise with a swarm
 const METRICS = ["mean_error_cm", "std_error_cm", "max_error_cm", "response_time_s", "solver_time_median_us"];
 
 // Page state, also exposed as window.cdcr for the tests.
@@ -17,6 +19,8 @@ const page = {
   configs: [], // their configuration objects
   shared: null, // a configuration restored from the URL, used as-is until the form changes
   clicks: [], // performance.now() of handled clicks (responsiveness test)
+  view: null, // the RobotView and the SwarmView (for the tests and for profiling)
+  swarm: null,
 };
 window.cdcr = page;
 
@@ -177,6 +181,9 @@ worker.onmessage = ({ data }) => {
       setState(data.runs.every((r) => r.finished) ? "done" : "paused");
       $("status").textContent = page.state === "done" ? `done: ${data.total} steps` : `paused at ${data.done} / ${data.total}`;
       break;
+    case "swarm":
+      swarm.show(data);
+      break;
     case "csv":
       csvWaiters.get(data.id)?.(data.text);
       csvWaiters.delete(data.id);
@@ -200,6 +207,7 @@ function start(paused = false) {
   const colors = page.controllers.map((c) => COLORS[c]);
   view.setRobots(colors);
   view.setTraces([], colors);
+  swarm.setControllers(page.controllers.filter((c) => SWARMS.includes(c)), COLORS, experiment.configs[0].period);
   plots.clear();
   $("metrics").tBodies[0].replaceChildren();
   $("legend").innerHTML = page.controllers.map((c, i) => `<span><i style="background:${COLORS[c]}"></i>${c}${i ? " (ghost)" : ""}</span>`).join("");
@@ -209,6 +217,7 @@ function start(paused = false) {
     runs: experiment.controllers.map((controller, i) => ({ controller, json: JSON.stringify(experiment.configs[i]) })),
   });
   setState(paused ? "paused" : "running");
+  swarm.follow(null); // the swarm of the experiment's next step (after "start" reaches the worker)
   return true;
 }
 
@@ -247,6 +256,8 @@ function showResults() {
   view.showStep(page.runs, steps - 1);
   $("export-controller").replaceChildren(...page.runs.map((r) => new Option(r.controller, r.controller)));
   if (page.state === "running") startReplay();
+  // The swarm of the step shown: the replay's first, or (paused) the last step taken.
+  swarm.follow(replay ? replay.from : steps - 1, page.state !== "running");
 }
 
 // ---- replay at 60 fps --------------------------------------------------------------------
@@ -270,10 +281,13 @@ function replayFrame(now) {
   if (!replay || !page.runs.length) return;
   const period = page.configs[0].period;
   const speed = Number($("replay-speed").value);
-  const k = replay.from + Math.floor(((now - replay.start) / 1000) * speed / period);
   const last = Number($("replay-pos").max);
-  $("replay-pos").value = String(Math.min(k, last));
-  view.showStep(page.runs, Math.min(k, last));
+  // A fractional step: the 3D view moves smoothly between the logged samples.
+  const k = Math.min(replay.from + Math.max(0, now - replay.start) / 1000 * speed / period, last);
+  const step = Math.floor(k);
+  if ($("replay-pos").valueAsNumber !== step) $("replay-pos").value = String(step);
+  view.showStep(page.runs, k);
+  swarm.follow(step);
   if (k >= last) stopReplay();
   else requestAnimationFrame(replayFrame);
 }
@@ -356,13 +370,17 @@ async function exportCsv() {
 
 // ---- start-up ------------------------------------------------------------------------------
 
-let view, plots;
+let view, plots, swarm;
 
 async function main() {
   await init();
   buildForm();
   view = new RobotView($("view"));
+  page.view = view;
   view.warmUp(CONTROLLERS.map((c) => COLORS[c]));
+  swarm = new SwarmView($("swarm"), $("swarm-status"), $("swarm-controller"), $("swarm-zoom"),
+    (controller, step, id) => worker.postMessage({ type: "swarm", controller, step, id }));
+  page.swarm = swarm;
   plots = new Plots({ error: $("plot-error"), theta: $("plot-theta"), alpha: $("plot-alpha"), cables: $("plot-cables"), solver: $("plot-solver") });
 
   for (const box of document.querySelectorAll("input[name=controller]")) {
@@ -392,6 +410,7 @@ async function main() {
     page.runs = [];
     page.configs = [];
     plots.clear();
+    swarm.reset();
     $("metrics").tBodies[0].replaceChildren();
     view.setRobots(selectedControllers().map((c) => COLORS[c]));
     $("progress").value = 0;
@@ -401,7 +420,11 @@ async function main() {
   $("share").onclick = share;
   $("reset-view").onclick = () => view.resetView();
   $("replay").onclick = () => (replay ? stopReplay() : startReplay());
-  $("replay-pos").oninput = () => { stopReplay(); view.showStep(page.runs, Number($("replay-pos").value)); };
+  $("replay-pos").oninput = () => {
+    stopReplay();
+    view.showStep(page.runs, Number($("replay-pos").value));
+    swarm.follow(Number($("replay-pos").value), true);
+  };
   $("export-csv").onclick = exportCsv;
   $("export-png").onclick = () => {
     const png = plots.png($("png-plot").value);

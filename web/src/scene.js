@@ -8,83 +8,168 @@ export const LENGTH = 30; // backbone length l, cm
 const DISKS = 6; // joint disks, the first at the base
 const ROUTING = 1.5; // cable routing radius r, cm
 const DISK_RADIUS = 2; // cm
-const ARC_POINTS = 41;
+const ARC_POINTS = 41; // frames along the arc; disk j sits on frame j·(ARC_POINTS − 1)/(DISKS − 1)
+const TUBE_RADIUS = 0.35; // cm
+const TUBE_SIDES = 8;
+const CABLE_COLORS = [0xd62728, 0x2ca02c, 0x1f77b4, 0xff7f0e];
+// Every pose of the robot lies in this sphere around the base (the tip is at most l away).
+const REACH = new THREE.Sphere(new THREE.Vector3(0, 0, 0), LENGTH + DISK_RADIUS + 1);
 
-// Point and orientation at arc fraction s of a PCC robot bent by θ in the plane at angle α
-// (eqs 5–6 with the length and the bend scaled by s).
-function arcFrame(theta, alpha, s) {
+// The frame at arc fraction s of a PCC robot bent by θ in the plane at angle α (eqs 5–6 with
+// the length and the bend scaled by s), written into `position` and `quaternion`. The rotation
+// R = Rz(α)·Ry(θs)·Rz(−α) is a turn by θs about (−sin α, cos α, 0); its z axis is the tangent.
+const AXIS = new THREE.Vector3();
+function arcFrame(theta, alpha, s, position, quaternion) {
   const t = theta * s;
   const l = LENGTH * s;
   // g = (1 − cos t)/t, h = sin t/t, by series near 0 (as the core does).
   const g = Math.abs(t) < 1e-4 ? t / 2 : (1 - Math.cos(t)) / t;
   const h = Math.abs(t) < 1e-4 ? 1 - (t * t) / 6 : Math.sin(t) / t;
-  const position = new THREE.Vector3(l * Math.cos(alpha) * g, l * Math.sin(alpha) * g, l * h);
-  // R = Rz(α)·Ry(t)·Rz(−α)
-  const q = new THREE.Quaternion().setFromAxisAngle(new THREE.Vector3(0, 0, 1), alpha)
-    .multiply(new THREE.Quaternion().setFromAxisAngle(new THREE.Vector3(0, 1, 0), t))
-    .multiply(new THREE.Quaternion().setFromAxisAngle(new THREE.Vector3(0, 0, 1), -alpha));
-  return { position, quaternion: q };
+  position.set(l * Math.cos(alpha) * g, l * Math.sin(alpha) * g, l * h);
+  quaternion.setFromAxisAngle(AXIS.set(-Math.sin(alpha), Math.cos(alpha), 0), t);
 }
 
-// One robot: meshes updated in place by `pose(theta, alpha)`.
+// Unit offsets in a disk's plane: the tube's sides, and the cable holes at angle (i−1)·π/2.
+const SIDES = Array.from({ length: TUBE_SIDES }, (_, j) => new THREE.Vector3(Math.cos((2 * Math.PI * j) / TUBE_SIDES), Math.sin((2 * Math.PI * j) / TUBE_SIDES), 0));
+const HOLES = [0, 1, 2, 3].map((i) => new THREE.Vector3(ROUTING * Math.cos((i * Math.PI) / 2), ROUTING * Math.sin((i * Math.PI) / 2), 0));
+
+// A disk of `radius` and `thickness` about the z axis, `segments` around. Unlike
+// CylinderGeometry's fans, each face is triangulated as a zig-zag strip of chords across the
+// disk: triangles that are short across rather than long and thin from the centre, which a
+// software rasterizer (SwiftShader, headless or without a GPU) draws several times faster.
+function diskGeometry(radius, thickness, segments) {
+  const position = [], normal = [], index = [];
+  const ring = (z, nz) => {
+    const first = position.length / 3;
+    for (let j = 0; j < segments; j++) {
+      const a = (2 * Math.PI * j) / segments;
+      position.push(radius * Math.cos(a), radius * Math.sin(a), z);
+      normal.push(nz ? 0 : Math.cos(a), nz ? 0 : Math.sin(a), nz);
+    }
+    return first;
+  };
+  // The rim: quads between the two edges, normals outwards.
+  const low = ring(-thickness / 2, 0), high = ring(thickness / 2, 0);
+  for (let j = 0; j < segments; j++) {
+    const k = (j + 1) % segments;
+    index.push(low + j, low + k, high + j, low + k, high + k, high + j);
+  }
+  // The faces: vertices 0…n−1 counter-clockwise, triangles (a, a+1, b) and (a, b−1, b) closing
+  // in from both ends; the bottom face is wound the other way round to face −z.
+  for (const [z, nz] of [[thickness / 2, 1], [-thickness / 2, -1]]) {
+    const base = ring(z, nz);
+    const face = (i, j, k) => (nz > 0 ? index.push(base + i, base + j, base + k) : index.push(base + i, base + k, base + j));
+    for (let a = 0, b = segments - 1; b - a > 1;) {
+      face(a, a + 1, b);
+      a++;
+      if (b - a > 1) { face(a, b - 1, b); b--; }
+    }
+  }
+  const g = new THREE.BufferGeometry();
+  g.setAttribute("position", new THREE.Float32BufferAttribute(position, 3));
+  g.setAttribute("normal", new THREE.Float32BufferAttribute(normal, 3));
+  g.setIndex(index);
+  return g;
+}
+
+// Scratch objects for `Robot.pose` (no allocation per frame).
+const frame = { position: new THREE.Vector3(), quaternion: new THREE.Quaternion() };
+const offset = new THREE.Vector3();
+const diskMatrix = new THREE.Matrix4();
+const ONE = new THREE.Vector3(1, 1, 1);
+
+// The materials of a robot in `color`, solid or ghost: made once and kept, so that their shaders,
+// compiled by `RobotView.warmUp`, are never released and compiled again mid-run.
+const MATERIALS = new Map();
+function robotMaterials(color, ghost) {
+  const key = `${color}/${ghost}`;
+  if (!MATERIALS.has(key)) {
+    const see = ghost ? { transparent: true, opacity: 0.45 } : {};
+    MATERIALS.set(key, {
+      tube: new THREE.MeshStandardMaterial({ color, roughness: 0.6, ...see }),
+      disks: new THREE.MeshStandardMaterial({ color: 0xffffff, roughness: 0.6, ...see }),
+      cables: new THREE.LineBasicMaterial({ vertexColors: true, ...see }),
+    });
+  }
+  return MATERIALS.get(key);
+}
+
+// One robot in three draw calls — the backbone tube, the six disks (instanced), the four
+// cables (one set of line segments) — whose vertices `pose(theta, alpha)` rewrites in place.
 class Robot {
   constructor(scene, color, ghost) {
-    const opacity = ghost ? 0.45 : 1;
-    const material = (c) => new THREE.MeshStandardMaterial({ color: c, transparent: ghost, opacity, roughness: 0.6 });
+    const materials = robotMaterials(color, ghost);
     this.group = new THREE.Group();
-    this.backbone = new THREE.Mesh(new THREE.BufferGeometry(), material(color));
-    this.group.add(this.backbone);
-    this.disks = [];
-    const diskGeometry = new THREE.CylinderGeometry(DISK_RADIUS, DISK_RADIUS, 0.4, 32).rotateX(Math.PI / 2);
-    for (let i = 0; i < DISKS; i++) {
-      const disk = new THREE.Mesh(diskGeometry, material(i === DISKS - 1 ? 0xdddddd : 0xaaaaaa));
-      this.disks.push(disk);
-      this.group.add(disk);
+    // The backbone: a tube of TUBE_SIDES vertices around each arc frame.
+    const tube = new THREE.BufferGeometry();
+    tube.setAttribute("position", new THREE.BufferAttribute(new Float32Array(ARC_POINTS * TUBE_SIDES * 3), 3).setUsage(THREE.DynamicDrawUsage));
+    tube.setAttribute("normal", new THREE.BufferAttribute(new Float32Array(ARC_POINTS * TUBE_SIDES * 3), 3).setUsage(THREE.DynamicDrawUsage));
+    const index = [];
+    for (let k = 0; k + 1 < ARC_POINTS; k++) {
+      for (let j = 0; j < TUBE_SIDES; j++) {
+        const a = k * TUBE_SIDES + j, b = k * TUBE_SIDES + ((j + 1) % TUBE_SIDES);
+        index.push(a, b, a + TUBE_SIDES, b, b + TUBE_SIDES, a + TUBE_SIDES);
+      }
     }
-    this.cables = [];
-    const cableColors = [0xd62728, 0x2ca02c, 0x1f77b4, 0xff7f0e];
-    for (let i = 0; i < 4; i++) {
-      const geometry = new THREE.BufferGeometry().setAttribute("position", new THREE.Float32BufferAttribute(new Float32Array(ARC_POINTS * 3), 3));
-      const cable = new THREE.Line(geometry, new THREE.LineBasicMaterial({ color: cableColors[i], transparent: ghost, opacity }));
-      this.cables.push(cable);
-      this.group.add(cable);
-    }
+    tube.setIndex(index);
+    tube.boundingSphere = REACH.clone();
+    this.backbone = new THREE.Mesh(tube, materials.tube);
+    // The disks, the top one lighter.
+    const disk = diskGeometry(DISK_RADIUS, 0.4, 32);
+    this.disks = new THREE.InstancedMesh(disk, materials.disks, DISKS);
+    this.disks.instanceMatrix.setUsage(THREE.DynamicDrawUsage);
+    const grey = new THREE.Color();
+    for (let i = 0; i < DISKS; i++) this.disks.setColorAt(i, grey.setHex(i === DISKS - 1 ? 0xdddddd : 0xaaaaaa));
+    this.disks.boundingSphere = REACH.clone();
+    // The cables: segments between consecutive frames, coloured per cable.
+    const segments = 4 * (ARC_POINTS - 1) * 2;
+    const cables = new THREE.BufferGeometry();
+    cables.setAttribute("position", new THREE.BufferAttribute(new Float32Array(segments * 3), 3).setUsage(THREE.DynamicDrawUsage));
+    const colors = new Float32Array(segments * 3);
+    const c = new THREE.Color();
+    for (let v = 0; v < segments; v++) c.setHex(CABLE_COLORS[Math.floor(v / (2 * (ARC_POINTS - 1)))]).toArray(colors, v * 3);
+    cables.setAttribute("color", new THREE.BufferAttribute(colors, 3));
+    cables.boundingSphere = REACH.clone();
+    this.cables = new THREE.LineSegments(cables, materials.cables);
+    this.group.add(this.backbone, this.disks, this.cables);
     scene.add(this.group);
     this.pose(0, 0);
   }
 
   pose(theta, alpha) {
-    const points = [];
-    const frames = [];
+    const tube = this.backbone.geometry.attributes.position.array;
+    const normal = this.backbone.geometry.attributes.normal.array;
+    const cable = this.cables.geometry.attributes.position.array;
+    const perCable = 2 * (ARC_POINTS - 1) * 3; // floats per cable
     for (let k = 0; k < ARC_POINTS; k++) {
-      const f = arcFrame(theta, alpha, k / (ARC_POINTS - 1));
-      points.push(f.position);
-      frames.push(f);
+      arcFrame(theta, alpha, k / (ARC_POINTS - 1), frame.position, frame.quaternion);
+      const { position: p, quaternion: q } = frame;
+      for (let j = 0; j < TUBE_SIDES; j++) {
+        offset.copy(SIDES[j]).applyQuaternion(q);
+        const v = (k * TUBE_SIDES + j) * 3;
+        normal[v] = offset.x; normal[v + 1] = offset.y; normal[v + 2] = offset.z;
+        tube[v] = p.x + TUBE_RADIUS * offset.x; tube[v + 1] = p.y + TUBE_RADIUS * offset.y; tube[v + 2] = p.z + TUBE_RADIUS * offset.z;
+      }
+      // Cable i runs through hole i of every frame: frame k ends segment k − 1 and starts k.
+      for (let i = 0; i < 4; i++) {
+        offset.copy(HOLES[i]).applyQuaternion(q).add(p);
+        if (k > 0) offset.toArray(cable, i * perCable + (2 * (k - 1) + 1) * 3);
+        if (k + 1 < ARC_POINTS) offset.toArray(cable, i * perCable + 2 * k * 3);
+      }
+      if (k % ((ARC_POINTS - 1) / (DISKS - 1)) === 0) {
+        this.disks.setMatrixAt((k * (DISKS - 1)) / (ARC_POINTS - 1), diskMatrix.compose(p, q, ONE));
+      }
     }
-    this.backbone.geometry.dispose();
-    this.backbone.geometry = new THREE.TubeGeometry(new THREE.CatmullRomCurve3(points), 40, 0.35, 8);
-    for (let i = 0; i < DISKS; i++) {
-      const f = arcFrame(theta, alpha, i / (DISKS - 1));
-      this.disks[i].position.copy(f.position);
-      this.disks[i].quaternion.copy(f.quaternion);
-    }
-    // Cable i runs through the hole at angle (i−1)·π/2 and radius r of every disk frame.
-    for (let i = 0; i < 4; i++) {
-      const hole = new THREE.Vector3(ROUTING * Math.cos((i * Math.PI) / 2), ROUTING * Math.sin((i * Math.PI) / 2), 0);
-      const attribute = this.cables[i].geometry.getAttribute("position");
-      frames.forEach((f, k) => {
-        const p = hole.clone().applyQuaternion(f.quaternion).add(f.position);
-        attribute.setXYZ(k, p.x, p.y, p.z);
-      });
-      attribute.needsUpdate = true;
-      this.cables[i].geometry.computeBoundingSphere();
-    }
+    this.backbone.geometry.attributes.position.needsUpdate = true;
+    this.backbone.geometry.attributes.normal.needsUpdate = true;
+    this.cables.geometry.attributes.position.needsUpdate = true;
+    this.disks.instanceMatrix.needsUpdate = true;
   }
 
   dispose(scene) {
     scene.remove(this.group);
-    this.backbone.geometry.dispose();
-    for (const c of this.cables) c.geometry.dispose();
+    for (const o of [this.backbone, this.disks, this.cables]) o.geometry.dispose();
+    this.disks.dispose();
   }
 }
 
@@ -114,7 +199,8 @@ export class RobotView {
     this.canvas = canvas;
     // Software WebGL (SwiftShader, e.g. headless or without a GPU) cannot afford multisampling.
     this.software = isSoftwareGl();
-    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: !this.software });
+    // Opaque (the scene has a background): the compositor need not blend the canvas over the page.
+    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: !this.software, alpha: false });
     this.renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0xf4f6fa);
@@ -209,12 +295,20 @@ export class RobotView {
     });
   }
 
-  // Shows step `k` of the replay: poses from the log, traces drawn up to k.
+  // Shows step `k` of the replay, which may be fractional: poses from the log, θ and α
+  // interpolated linearly between samples (exact on the ideal plant, whose joint angles move at
+  // the constant rates the controller sets for each period; α along the shorter way round);
+  // traces drawn up to the last sample reached.
   showStep(runs, k) {
     this.dirty = true;
-    runs.forEach(({ columns }, i) => {
-      const j = Math.min(k, columns.theta.length - 1);
-      if (j >= 0) this.robots[i]?.pose(columns.theta[j], columns.alpha[j]);
+    runs.forEach(({ columns: { theta, alpha } }, i) => {
+      const last = theta.length - 1;
+      if (last < 0) return;
+      const j = Math.max(0, Math.min(Math.floor(k), last));
+      const next = Math.min(j + 1, last);
+      const f = Math.min(Math.max(k - j, 0), 1);
+      const turn = Math.atan2(Math.sin(alpha[next] - alpha[j]), Math.cos(alpha[next] - alpha[j]));
+      this.robots[i]?.pose(theta[j] + f * (theta[next] - theta[j]), alpha[j] + f * turn);
       this.traces[i]?.geometry.setDrawRange(0, j + 1);
     });
   }

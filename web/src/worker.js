@@ -3,19 +3,26 @@
 //   {type: "start", runs: [{controller, json}], paused}   new experiments (replacing any)
 //   {type: "resume"} | {type: "pause"} | {type: "step", count} | {type: "reset"}
 //   {type: "csv", controller, id}                          the log of one controller as CSV
+//   {type: "swarm", controller, step, id}                  the swarm of one controller's step
+//                                                          (step null: the next one it runs)
 // Messages out:
 //   {type: "ready"} once loaded; {type: "progress", done, total, states}; {type: "result", runs}
-//   when finished or paused; {type: "csv", id, text}; {type: "error", message}.
+//   when finished or paused; {type: "csv", id, text}; {type: "swarm", id, controller, step, trace}
+//   (trace: the step's generations as typed arrays, or null past the end); {type: "error", message}.
 import init, { JsExperiment } from "../pkg/cdcr_wasm.js";
 
 // Log columns sent to the page for the plots and the replay.
 const COLUMNS = ["time", "error", "x", "y", "z", "theta", "alpha", "ref_theta", "ref_alpha",
-  "dl1", "dl2", "dl3", "dl4", "solver_time_us"];
+  "dl1", "dl2", "dl3", "dl4", "cost", "solver_time_us"];
 const SLICE_MS = 25; // work per slice before yielding to the message queue
 
-let runs = []; // [{controller, experiment}]
+let runs = []; // [{controller, json, experiment}]
 let running = false;
 let generation = 0; // bumps on every start/reset so stale slices stop
+// Swarm traces: a copy of a run replays its steps up to the one asked for and records that one
+// (the same seed gives the same steps); or the running experiment records its next step.
+const tracers = new Map(); // controller → JsExperiment
+let liveSwarm = null; // {controller, id}: the request for a running experiment's next step
 
 const ready = init().then(() => postMessage({ type: "ready" }));
 
@@ -52,6 +59,47 @@ function postResult() {
   postMessage({ type: "result", ...totals(), runs: out });
 }
 
+// A JsSwarmTrace as plain typed arrays (freed here), and the buffers to transfer.
+function plainTrace(js) {
+  const trace = {
+    dim: js.dim, particles: js.particles, generations: js.generations,
+    lower: js.lower(), upper: js.upper(), positions: js.positions(), leader: js.leader(),
+    leaderCost: js.leaderCost(), meanBest: js.meanBest(), eta: js.eta(),
+  };
+  js.free();
+  return trace;
+}
+
+function postSwarm(id, controller, step, js) {
+  const trace = js ? plainTrace(js) : null;
+  const buffers = trace ? Object.values(trace).filter((v) => ArrayBuffer.isView(v)).map((v) => v.buffer) : [];
+  postMessage({ type: "swarm", id, controller, step, trace }, buffers);
+}
+
+// The swarm of `controller`'s step `step`, from its tracer (rebuilt when asked for an earlier step).
+function swarmAt(controller, step) {
+  const run = runs.find((r) => r.controller === controller);
+  if (!run) return null;
+  let tracer = tracers.get(controller);
+  if (!tracer || tracer.stepsDone > step) {
+    tracer?.free();
+    tracer = new JsExperiment(run.json);
+    tracers.set(controller, tracer);
+  }
+  tracer.step(step - tracer.stepsDone);
+  return tracer.finished ? null : tracer.stepTraced();
+}
+
+// Answers a request for the next running step when the runs stop first: with the last step taken.
+function answerLive() {
+  if (!liveSwarm) return;
+  const { controller, id } = liveSwarm;
+  liveSwarm = null;
+  const run = runs.find((r) => r.controller === controller);
+  const step = Math.max(0, (run?.experiment.stepsDone ?? 1) - 1);
+  postSwarm(id, controller, step, swarmAt(controller, step));
+}
+
 // Steps every unfinished experiment, one step each in turn, until all are done or paused.
 async function loop(gen) {
   while (running && gen === generation) {
@@ -60,11 +108,17 @@ async function loop(gen) {
     do {
       busy = false;
       for (const r of runs) {
-        if (!r.experiment.finished) { r.experiment.step(1); busy = true; }
+        if (r.experiment.finished) continue;
+        busy = true;
+        if (liveSwarm?.controller === r.controller) {
+          const { id } = liveSwarm;
+          liveSwarm = null;
+          postSwarm(id, r.controller, r.experiment.stepsDone, r.experiment.stepTraced());
+        } else r.experiment.step(1);
       }
     } while (busy && performance.now() - started < SLICE_MS);
     postProgress();
-    if (!busy) { running = false; postResult(); return; }
+    if (!busy) { running = false; postResult(); answerLive(); return; }
     await yieldNow();
   }
 }
@@ -72,6 +126,9 @@ async function loop(gen) {
 function freeAll() {
   for (const r of runs) r.experiment.free();
   runs = [];
+  for (const t of tracers.values()) t.free();
+  tracers.clear();
+  liveSwarm = null;
 }
 
 onmessage = async ({ data }) => {
@@ -81,7 +138,7 @@ onmessage = async ({ data }) => {
       case "start": {
         generation++;
         freeAll();
-        runs = data.runs.map(({ controller, json }) => ({ controller, experiment: new JsExperiment(json) }));
+        runs = data.runs.map(({ controller, json }) => ({ controller, json, experiment: new JsExperiment(json) }));
         running = !data.paused;
         postProgress();
         if (running) loop(generation);
@@ -91,7 +148,7 @@ onmessage = async ({ data }) => {
         if (!running && runs.length) { running = true; loop(generation); }
         break;
       case "pause":
-        if (running) { running = false; generation++; postResult(); }
+        if (running) { running = false; generation++; postResult(); answerLive(); }
         break;
       case "step":
         running = false;
@@ -105,6 +162,16 @@ onmessage = async ({ data }) => {
         generation++;
         freeAll();
         break;
+      case "swarm": {
+        const run = runs.find((r) => r.controller === data.controller);
+        if (data.step === null && running && run && !run.experiment.finished) {
+          liveSwarm = { controller: data.controller, id: data.id };
+        } else {
+          const step = data.step ?? Math.max(0, (run?.experiment.stepsDone ?? 1) - 1);
+          postSwarm(data.id, data.controller, step, swarmAt(data.controller, step));
+        }
+        break;
+      }
       case "csv": {
         const r = runs.find((x) => x.controller === data.controller);
         postMessage({ type: "csv", id: data.id, text: r ? r.experiment.toCsv(false) : "" });

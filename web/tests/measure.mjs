@@ -1,10 +1,112 @@
 // Measures the teaching page on localhost (not a test): time to interactive, from navigation
 // start until the wasm is initialised, the worker is ready and Run is enabled; and the frame
-// rate of the 3D replay of a circle run with qpso-mpc, pso-mpc and mpc (requestAnimationFrame
-// callbacks over ~3 s of replay at 0.25× so it does not end first). Prints JSON.
-// `node web/tests/measure.mjs [screenshot.png]`
+// intervals of the 3D replay of a circle run with qpso-mpc, pso-mpc and mpc
+// (requestAnimationFrame callbacks over ~3 s of replay at 0.25× so it does not end first):
+// mean frame rate, median, 99th percentile and longest interval, and how many exceed 20 ms.
+// Each run loads a fresh page; prints a JSON line per run, then (with several runs) a summary
+// of each figure as [min, median, max]. Other work on the cores shows up as long frames, so
+// the machine's load average is printed beside the figures, and (on Linux) the CPU time that
+// all of Chromium's processes spent per frame of the replay, which other load changes little.
+// `node web/tests/measure.mjs [--runs N] [screenshot.png]`
+import { readdirSync, readFileSync } from "node:fs";
+import { loadavg } from "node:os";
 import { chromium } from "playwright-core";
 import { serve } from "./serve.mjs";
+
+const args = process.argv.slice(2);
+const runsAt = args.indexOf("--runs");
+const runs = runsAt >= 0 ? Number(args.splice(runsAt, 2)[1]) : 1;
+const shot = args[0];
+const LONG_MS = 20;
+
+// The q-quantile of sorted numbers (nearest rank).
+const quantile = (sorted, q) => sorted[Math.min(sorted.length - 1, Math.max(0, Math.ceil(q * sorted.length) - 1))];
+const round = (x, digits = 1) => Number(x.toFixed(digits));
+
+// CPU time (ms, user + system) of the descendants of process `root` (for this script:
+// Chromium's processes), from /proc; null where there is no /proc.
+function descendantsCpuMs(root = process.pid) {
+  try {
+    const stats = readdirSync("/proc").filter((d) => /^\d+$/.test(d)).map((pid) => {
+      try {
+        const text = readFileSync(`/proc/${pid}/stat`, "utf8");
+        const fields = text.slice(text.lastIndexOf(")") + 2).split(" ");
+        return { pid: Number(pid), ppid: Number(fields[1]), ticks: Number(fields[11]) + Number(fields[12]) };
+      } catch {
+        return null; // exited meanwhile
+      }
+    }).filter(Boolean);
+    const tree = new Set([root]);
+    for (let grew = true; grew;) {
+      grew = false;
+      for (const s of stats) if (!tree.has(s.pid) && tree.has(s.ppid)) { tree.add(s.pid); grew = true; }
+    }
+    const ticks = stats.filter((s) => s.pid !== root && tree.has(s.pid)).reduce((sum, s) => sum + s.ticks, 0);
+    return (ticks * 1000) / 100; // USER_HZ is 100 on Linux
+  } catch {
+    return null;
+  }
+}
+
+async function measure(browser, server, last) {
+  const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
+  try {
+    const page = await context.newPage();
+    await page.goto(server.url);
+    await page.waitForFunction(() => window.cdcr?.readyAt !== undefined && !document.getElementById("run").disabled, null, { timeout: 60_000 });
+    const tti = await page.evaluate(() => ({
+      tti_ms: window.cdcr.readyAt,
+      dom_content_loaded_ms: performance.getEntriesByType("navigation")[0].domContentLoadedEventEnd,
+    }));
+
+    await page.selectOption("#task", "circle");
+    for (const c of ["pso-mpc", "mpc"]) await page.check(`input[name=controller][value="${c}"]`);
+    const runStart = Date.now();
+    await page.click("#run");
+    await page.waitForFunction(() => ["done", "error"].includes(document.body.dataset.state), null, { timeout: 120_000 });
+    const runMs = Date.now() - runStart;
+    // Stop the automatic replay, then replay slowly and time the frames.
+    if ((await page.textContent("#replay")) === "Stop") await page.click("#replay");
+    await page.selectOption("#replay-speed", "0.25");
+    const load = loadavg()[0];
+    const cpuBefore = descendantsCpuMs();
+    await page.click("#replay");
+    const replay = await page.evaluate(() => new Promise((resolve) => {
+      const gaps = [];
+      let start = null;
+      let last = null;
+      const tick = (now) => {
+        if (start === null) start = now;
+        else gaps.push(now - last);
+        last = now;
+        if (now - start < 3000) requestAnimationFrame(tick);
+        else resolve({ gaps, seconds: (now - start) / 1000, still_replaying: document.getElementById("replay").textContent === "Stop" });
+      };
+      requestAnimationFrame(tick);
+    }));
+    const cpuAfter = descendantsCpuMs();
+    if (last && shot) await page.screenshot({ path: shot, fullPage: true });
+    const sorted = [...replay.gaps].sort((a, b) => a - b);
+    return {
+      tti_ms: round(tti.tti_ms),
+      dom_content_loaded_ms: round(tti.dom_content_loaded_ms),
+      run_ms: runMs,
+      controllers: await page.evaluate(() => window.cdcr.runs.map((r) => r.controller)),
+      frames: sorted.length,
+      seconds: round(replay.seconds, 3),
+      fps_mean: round(sorted.length / replay.seconds, 2),
+      frame_p50_ms: round(quantile(sorted, 0.5)),
+      frame_p99_ms: round(quantile(sorted, 0.99)),
+      frame_max_ms: round(sorted.at(-1)),
+      [`frames_over_${LONG_MS}ms`]: sorted.filter((g) => g > LONG_MS).length,
+      chromium_cpu_ms_per_frame: cpuBefore === null ? null : round((cpuAfter - cpuBefore) / (sorted.length + 1), 2),
+      still_replaying: replay.still_replaying,
+      load_average: [round(load, 2), round(loadavg()[0], 2)],
+    };
+  } finally {
+    await context.close();
+  }
+}
 
 const server = await serve();
 const browser = await chromium.launch({
@@ -12,46 +114,20 @@ const browser = await chromium.launch({
   args: ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"],
 });
 try {
-  const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
-  const page = await context.newPage();
-  await page.goto(server.url);
-  await page.waitForFunction(() => window.cdcr?.readyAt !== undefined && !document.getElementById("run").disabled, null, { timeout: 60_000 });
-  const tti = await page.evaluate(() => ({
-    tti_ms: window.cdcr.readyAt,
-    dom_content_loaded_ms: performance.getEntriesByType("navigation")[0].domContentLoadedEventEnd,
-  }));
-
-  await page.selectOption("#task", "circle");
-  for (const c of ["pso-mpc", "mpc"]) await page.check(`input[name=controller][value="${c}"]`);
-  const runStart = Date.now();
-  await page.click("#run");
-  await page.waitForFunction(() => ["done", "error"].includes(document.body.dataset.state), null, { timeout: 120_000 });
-  const runMs = Date.now() - runStart;
-  // Stop the automatic replay, then replay slowly and count frames.
-  if ((await page.textContent("#replay")) === "Stop") await page.click("#replay");
-  await page.selectOption("#replay-speed", "0.25");
-  await page.click("#replay");
-  const replay = await page.evaluate(() => new Promise((resolve) => {
-    let frames = 0;
-    const start = performance.now();
-    const longest = { gap: 0, last: start };
-    const tick = (now) => {
-      frames++;
-      longest.gap = Math.max(longest.gap, now - longest.last);
-      longest.last = now;
-      if (now - start < 3000) requestAnimationFrame(tick);
-      else resolve({ frames, seconds: (now - start) / 1000, longest_frame_ms: longest.gap, still_replaying: document.getElementById("replay").textContent === "Stop" });
-    };
-    requestAnimationFrame(tick);
-  }));
-  if (process.argv[2]) await page.screenshot({ path: process.argv[2], fullPage: true });
-  console.log(JSON.stringify({
-    ...tti,
-    run_ms: runMs,
-    controllers: await page.evaluate(() => window.cdcr.runs.map((r) => r.controller)),
-    replay_fps: replay.frames / replay.seconds,
-    ...replay,
-  }));
+  const results = [];
+  for (let i = 0; i < runs; i++) {
+    const r = await measure(browser, server, i === runs - 1);
+    results.push(r);
+    console.log(JSON.stringify(r));
+  }
+  if (runs > 1) {
+    const summary = { runs };
+    for (const key of ["tti_ms", "fps_mean", "frame_p99_ms", "frame_max_ms", `frames_over_${LONG_MS}ms`, "chromium_cpu_ms_per_frame"]) {
+      const v = results.map((r) => r[key]).sort((a, b) => a - b);
+      summary[key] = [v[0], v[Math.floor((v.length - 1) / 2)], v.at(-1)];
+    }
+    console.log(JSON.stringify({ summary }));
+  }
 } finally {
   await browser.close();
   await server.close();

@@ -252,3 +252,48 @@ test("η end and |Δw|max survive a Share URL; a bad η end is refused beside it
   assert.deepEqual(second.errors, []);
   await second.close();
 });
+
+test("the swarm view draws the particles of the step shown", async () => {
+  const { page, errors, close } = await open();
+  await page.fill("#particles", "30");
+  await page.fill("#iterations", "20");
+  await page.check('input[name=controller][value="pso-mpc"]');
+  await page.click("#run");
+  await waitDone(page);
+  if ((await page.textContent("#replay")) === "Stop") await page.click("#replay");
+  await page.locator("#replay-pos").fill("10");
+  const shown = (controller) => page.waitForFunction((c) => {
+    const d = document.getElementById("swarm").dataset;
+    return d.controller === c && d.step === "10" && d.generation !== undefined;
+  }, controller, { timeout: 20_000 });
+  // Pixels of the particles' colour (blue for qpso-mpc, red for pso-mpc) on the canvas, with
+  // the initial scatter drawn (later generations may sit on top of one another).
+  const dots = (colour) => page.evaluate((colour) => {
+    window.cdcr.swarm.draw(0);
+    const c = document.getElementById("swarm");
+    const px = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+    let count = 0;
+    for (let i = 0; i < px.length; i += 4) {
+      if (colour === "blue" ? px[i + 2] - px[i] > 80 : px[i] - px[i + 2] > 80) count++;
+    }
+    return count;
+  }, colour);
+
+  await shown("qpso-mpc");
+  const data = await page.evaluate(() => ({ ...document.getElementById("swarm").dataset }));
+  assert.equal(data.particles, "30");
+  assert.equal(data.generations, "21");
+  assert.equal(data.drawn, "30");
+  assert.ok(await dots("blue") > 100, "no particles on the swarm canvas");
+  // The swarm is the one of step 10 of the run: its best is the step's solution.
+  const [best, logged] = await page.evaluate(() => [window.cdcr.swarm.trace.trace.leaderCost.at(-1), window.cdcr.runs[0].columns.cost[10]]);
+  assert.ok(Math.abs(best - logged) <= 1e-9 * Math.max(1, Math.abs(logged)), `${best} vs ${logged}`);
+  assert.match(await page.textContent("#swarm-status"), /qpso-mpc, step 10 .*generation \d+ of 20/);
+
+  await page.selectOption("#swarm-controller", "pso-mpc");
+  await shown("pso-mpc");
+  assert.equal(await page.evaluate(() => document.getElementById("swarm").dataset.particles), "30");
+  assert.ok(await dots("red") > 100, "no PSO particles on the swarm canvas");
+  assert.deepEqual(errors, []);
+  await close();
+});

@@ -15,7 +15,7 @@ use crate::error::CoreError;
 use crate::kinematics::{RobotGeometry, wrap_angle};
 use crate::model::{AugmentedVector, CONTROL_DIM, ErrorModel, Horizon, Prediction, STATE_DIM};
 use crate::solver::{
-    AnySolver, PsoSettings, QpSettings, QpsoSettings, Solution, Solver, SolverConfig,
+    AnySolver, PsoSettings, QpSettings, QpsoSettings, Solution, Solver, SolverConfig, SwarmObserver,
 };
 use crate::trajectory::ReferenceWindow;
 
@@ -91,6 +91,22 @@ pub trait TrackingController {
         measured: &[f64; STATE_DIM],
         reference: &ReferenceWindow<'_>,
     ) -> Result<ControllerStep, CoreError>;
+
+    /// As [`step`](Self::step), with `observer` watching the generations of the step's swarm,
+    /// if the controller optimises with one (by default it shows nothing). The step is the same,
+    /// bit for bit, watched or not.
+    ///
+    /// # Errors
+    /// As [`step`](Self::step).
+    fn step_observed(
+        &mut self,
+        measured: &[f64; STATE_DIM],
+        reference: &ReferenceWindow<'_>,
+        observer: &mut dyn SwarmObserver,
+    ) -> Result<ControllerStep, CoreError> {
+        let _ = observer;
+        self.step(measured, reference)
+    }
 }
 
 /// What one controller step produced.
@@ -203,10 +219,35 @@ impl Controller {
         measured: &[f64; STATE_DIM],
         reference: &ReferenceWindow<'_>,
     ) -> Result<ControllerStep, CoreError> {
+        self.step_with(measured, reference, None)
+    }
+
+    /// As [`step`](Self::step), with `observer` watching a swarm solver's generations.
+    ///
+    /// # Errors
+    /// As [`step`](Self::step).
+    pub fn step_observed(
+        &mut self,
+        measured: &[f64; STATE_DIM],
+        reference: &ReferenceWindow<'_>,
+        observer: &mut dyn SwarmObserver,
+    ) -> Result<ControllerStep, CoreError> {
+        self.step_with(measured, reference, Some(observer))
+    }
+
+    fn step_with(
+        &mut self,
+        measured: &[f64; STATE_DIM],
+        reference: &ReferenceWindow<'_>,
+        observer: Option<&mut dyn SwarmObserver>,
+    ) -> Result<ControllerStep, CoreError> {
         self.problem(measured, reference)?;
         let problem = self.cost.problem();
         let warm = self.previous_solution.as_deref();
-        let solution = self.solver.solve(problem, warm)?;
+        let solution = match observer {
+            Some(observer) => self.solver.solve_observed(problem, warm, observer)?,
+            None => self.solver.solve(problem, warm)?,
+        };
         let bounds = &self.config.bounds;
         let mut control = [0.0; CONTROL_DIM];
         for c in 0..CONTROL_DIM {
@@ -236,5 +277,14 @@ impl TrackingController for Controller {
         reference: &ReferenceWindow<'_>,
     ) -> Result<ControllerStep, CoreError> {
         Controller::step(self, measured, reference)
+    }
+
+    fn step_observed(
+        &mut self,
+        measured: &[f64; STATE_DIM],
+        reference: &ReferenceWindow<'_>,
+        observer: &mut dyn SwarmObserver,
+    ) -> Result<ControllerStep, CoreError> {
+        Controller::step_observed(self, measured, reference, observer)
     }
 }

@@ -17,7 +17,7 @@ use crate::kinematics::RobotGeometry;
 use crate::model::{Horizon, STATE_DIM};
 use crate::nmpc::{NmpcConfig, NonlinearController};
 use crate::plant::{Plant, PlantConfig, SimulatedPlant};
-use crate::solver::{PsoSettings, QpSettings, QpsoSettings, SolverConfig};
+use crate::solver::{PsoSettings, QpSettings, QpsoSettings, SolverConfig, SwarmObserver};
 use crate::trajectory::{ReferenceTrajectory, Task};
 
 /// The version of the JSON form written by this code. Readers accept exactly this version.
@@ -619,6 +619,29 @@ impl Experiment {
         &mut self,
         clock: &mut dyn FnMut() -> f64,
     ) -> Result<Option<&StepRecord>, CoreError> {
+        self.step_with(clock, None)
+    }
+
+    /// As [`step`](Self::step), with `observer` watching the generations of the step's swarm
+    /// (nothing for the exact QP, or once finished). The run is the same, bit for bit, watched
+    /// or not: a live view of the swarm, or an inspection of any one step by replaying the same
+    /// configuration up to it.
+    ///
+    /// # Errors
+    /// The controller's error.
+    pub fn step_observed(
+        &mut self,
+        clock: &mut dyn FnMut() -> f64,
+        observer: &mut dyn SwarmObserver,
+    ) -> Result<Option<&StepRecord>, CoreError> {
+        self.step_with(clock, Some(observer))
+    }
+
+    fn step_with(
+        &mut self,
+        clock: &mut dyn FnMut() -> f64,
+        observer: Option<&mut dyn SwarmObserver>,
+    ) -> Result<Option<&StepRecord>, CoreError> {
         let k = self.steps_done();
         if k >= self.steps_total() {
             return Ok(None);
@@ -628,7 +651,12 @@ impl Experiment {
         let cables = self.plant.cable_lengths();
         let window = self.reference.window(k);
         let started = clock();
-        let step = self.controller.step(&estimate, &window)?;
+        let step = match observer {
+            Some(observer) => self
+                .controller
+                .step_observed(&estimate, &window, observer)?,
+            None => self.controller.step(&estimate, &window)?,
+        };
         let solver_time = (clock() - started).max(0.0);
         self.plant.advance(step.control, self.config.period);
         #[allow(clippy::cast_precision_loss)]

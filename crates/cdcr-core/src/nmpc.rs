@@ -60,7 +60,7 @@ use crate::error::CoreError;
 use crate::kinematics::{RobotGeometry, SERIES_THRESHOLD, ShapeTerms, wrap_angle};
 use crate::model::{CONTROL_DIM, Horizon, STATE_DIM};
 use crate::solver::swarm::SwarmObjective;
-use crate::solver::{QpsoSettings, QpsoSolver, Solution};
+use crate::solver::{QpsoSettings, QpsoSolver, Solution, SwarmObserver};
 use crate::trajectory::ReferenceWindow;
 
 /// Everything that defines a QPSO-NMPC controller. Defaults are Table 1 and `PAPER.md`'s, the
@@ -650,9 +650,24 @@ impl NonlinearController {
         measured: &[f64; STATE_DIM],
         reference: &ReferenceWindow<'_>,
     ) -> Result<ControllerStep, CoreError> {
+        self.step_observed(measured, reference, &mut ())
+    }
+
+    /// As [`step`](Self::step), with `observer` watching the swarm's generations.
+    ///
+    /// # Errors
+    /// As [`step`](Self::step).
+    pub fn step_observed<W: SwarmObserver + ?Sized>(
+        &mut self,
+        measured: &[f64; STATE_DIM],
+        reference: &ReferenceWindow<'_>,
+        observer: &mut W,
+    ) -> Result<ControllerStep, CoreError> {
         self.objective(measured, reference)?;
         let warm = self.previous_solution.as_deref();
-        let result = self.solver.minimize(&mut self.objective, warm);
+        let result = self
+            .solver
+            .minimize_observed(&mut self.objective, warm, observer);
         let value = self.objective.assess(&result.position)?;
         let bounds = &self.config.bounds;
         let mut control = [0.0; CONTROL_DIM];
@@ -683,6 +698,15 @@ impl TrackingController for NonlinearController {
         reference: &ReferenceWindow<'_>,
     ) -> Result<ControllerStep, CoreError> {
         NonlinearController::step(self, measured, reference)
+    }
+
+    fn step_observed(
+        &mut self,
+        measured: &[f64; STATE_DIM],
+        reference: &ReferenceWindow<'_>,
+        observer: &mut dyn SwarmObserver,
+    ) -> Result<ControllerStep, CoreError> {
+        NonlinearController::step_observed(self, measured, reference, observer)
     }
 }
 

@@ -6,6 +6,7 @@ use cdcr_core::experiment::{ControllerSpec, Experiment, ExperimentConfig, StepRe
 use cdcr_core::kinematics::{JointState, RobotGeometry, tip_position};
 use cdcr_core::plant::PlantConfig;
 use cdcr_core::share;
+use cdcr_core::solver::SwarmTrace;
 use cdcr_core::trajectory::Task;
 use wasm_bindgen::prelude::*;
 
@@ -111,6 +112,19 @@ impl JsExperiment {
         Ok(taken)
     }
 
+    /// Takes one step (none once finished), recording the generations of its swarm: the
+    /// particles of the step's optimisation for a live view. The step is the same, bit for bit,
+    /// as [`step`](Self::step)'s; the trace is empty (no particles) for the exact QP.
+    ///
+    /// # Errors
+    /// A controller failure.
+    #[wasm_bindgen(js_name = stepTraced)]
+    pub fn step_traced(&mut self) -> Result<JsSwarmTrace, JsError> {
+        let mut trace = SwarmTrace::default();
+        self.0.step_observed(&mut clock, &mut trace).map_err(js)?;
+        Ok(JsSwarmTrace(trace))
+    }
+
     /// Runs to the end; returns the metrics as JSON.
     ///
     /// # Errors
@@ -208,6 +222,78 @@ impl JsExperiment {
     #[must_use]
     pub fn query(&self) -> String {
         share::to_query(self.0.config())
+    }
+}
+
+/// The generations of one step's swarm (see `cdcr_core::solver::SwarmTrace`), as typed arrays.
+#[wasm_bindgen]
+pub struct JsSwarmTrace(SwarmTrace);
+
+#[wasm_bindgen]
+impl JsSwarmTrace {
+    /// Dimension of the search space (`2·Md`; the first two are the first move `Δθ̇`, `Δα̇`).
+    #[wasm_bindgen(getter)]
+    #[must_use]
+    pub fn dim(&self) -> u32 {
+        u32::try_from(self.0.dim).unwrap_or(u32::MAX)
+    }
+
+    /// Particles `N` (0: no swarm).
+    #[wasm_bindgen(getter)]
+    #[must_use]
+    pub fn particles(&self) -> u32 {
+        u32::try_from(self.0.particles).unwrap_or(u32::MAX)
+    }
+
+    /// Generations recorded: the initial scatter and one per iteration.
+    #[wasm_bindgen(getter)]
+    #[must_use]
+    pub fn generations(&self) -> u32 {
+        u32::try_from(self.0.generations()).unwrap_or(u32::MAX)
+    }
+
+    /// Lower corner of the box, rad/s.
+    #[must_use]
+    pub fn lower(&self) -> Vec<f64> {
+        self.0.lower.clone()
+    }
+
+    /// Upper corner of the box, rad/s.
+    #[must_use]
+    pub fn upper(&self) -> Vec<f64> {
+        self.0.upper.clone()
+    }
+
+    /// Positions: coordinate `d` of particle `i` at generation `g` is at `(g·dim + d)·N + i`.
+    #[must_use]
+    pub fn positions(&self) -> Vec<f64> {
+        self.0.positions.clone()
+    }
+
+    /// The global best after each generation, at `g·dim + d`.
+    #[must_use]
+    pub fn leader(&self) -> Vec<f64> {
+        self.0.leader.clone()
+    }
+
+    /// The global best's cost after each generation.
+    #[wasm_bindgen(js_name = leaderCost)]
+    #[must_use]
+    pub fn leader_cost(&self) -> Vec<f64> {
+        self.0.leader_cost.clone()
+    }
+
+    /// `mbest`, the mean of the personal bests (eq 26), after each generation, at `g·dim + d`.
+    #[wasm_bindgen(js_name = meanBest)]
+    #[must_use]
+    pub fn mean_best(&self) -> Vec<f64> {
+        self.0.mean_best.clone()
+    }
+
+    /// QPSO's `η` for the move from each generation (NaN for PSO and after the last).
+    #[must_use]
+    pub fn eta(&self) -> Vec<f64> {
+        self.0.eta.clone()
     }
 }
 

@@ -96,3 +96,37 @@ fn tip_position_is_the_paper_check_value() {
         (p[0] - 10.69).abs() < 0.01 && (p[1] - 18.52).abs() < 0.01 && (p[2] - 5.73).abs() < 0.01
     );
 }
+
+#[test]
+fn traced_steps_show_the_swarm_and_replay_the_same_run() {
+    let json = paper_config("circle", "qpso-mpc", "lab", 7)
+        .map_err(|_| ())
+        .expect("known names");
+    let mut experiment = JsExperiment::new(&json)
+        .map_err(|_| ())
+        .expect("valid config");
+    experiment.step(3).map_err(|_| ()).expect("steps");
+    let trace = experiment.step_traced().map_err(|_| ()).expect("steps");
+    assert_eq!(experiment.steps_done(), 4);
+    // Table 1: 50 particles, 50 iterations, Md = 1.
+    assert_eq!(
+        (trace.dim(), trace.particles(), trace.generations()),
+        (2, 50, 51)
+    );
+    assert_eq!(trace.positions().len(), 51 * 2 * 50);
+    assert_eq!(trace.leader().len(), 51 * 2);
+    assert_eq!(trace.mean_best().len(), 51 * 2);
+    assert_eq!(trace.leader_cost().len(), 51);
+    assert_eq!(trace.eta()[0], 1.0);
+    assert_eq!((trace.lower().len(), trace.upper().len()), (2, 2));
+    while !experiment.finished() {
+        experiment.step_traced().map_err(|_| ()).expect("steps");
+    }
+    assert_eq!(experiment.digest(), golden("circle", "qpso-mpc"));
+    let json = paper_config("circle", "mpc", "lab", 7)
+        .map_err(|_| ())
+        .expect("known names");
+    let mut exact = JsExperiment::new(&json).map_err(|_| ()).expect("valid");
+    let none = exact.step_traced().map_err(|_| ()).expect("steps");
+    assert_eq!((none.particles(), none.generations()), (0, 0));
+}

@@ -26,7 +26,7 @@ use crate::error::CoreError;
 pub use pso::{PsoSettings, PsoSolver};
 pub use qp::{QpSettings, QpSolver};
 pub use qpso::{QpsoSettings, QpsoSolver};
-pub use swarm::SwarmSettings;
+pub use swarm::{SwarmObserver, SwarmSettings, SwarmTrace};
 
 /// The result of one rolling optimisation.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -109,6 +109,26 @@ pub enum AnySolver {
     Pso(PsoSolver),
     /// QPSO.
     Qpso(QpsoSolver),
+}
+
+impl AnySolver {
+    /// As [`Solver::solve`], with `observer` watching a swarm's generations (the exact solver
+    /// has none to show). The same result as `solve`, bit for bit.
+    ///
+    /// # Errors
+    /// As [`Solver::solve`].
+    pub fn solve_observed(
+        &mut self,
+        problem: &QpProblem,
+        warm_start: Option<&[f64]>,
+        observer: &mut dyn SwarmObserver,
+    ) -> Result<Solution, CoreError> {
+        match self {
+            AnySolver::Qp(s) => s.solve(problem, warm_start),
+            AnySolver::Pso(s) => s.solve_observed(problem, warm_start, observer),
+            AnySolver::Qpso(s) => s.solve_observed(problem, warm_start, observer),
+        }
+    }
 }
 
 impl Solver for AnySolver {

@@ -12,7 +12,9 @@ use crate::cost::{QpProblem, check_range};
 use crate::error::CoreError;
 
 use super::rng::SwarmRng;
-use super::swarm::{Objective, Particles, SwarmObjective, SwarmResult, SwarmSettings, clamp};
+use super::swarm::{
+    Objective, Particles, SwarmObjective, SwarmObserver, SwarmResult, SwarmSettings, clamp,
+};
 use super::{Solution, Solver};
 
 /// Settings of [`PsoSolver`].
@@ -91,22 +93,46 @@ impl Solver for PsoSolver {
         problem: &QpProblem,
         warm_start: Option<&[f64]>,
     ) -> Result<Solution, CoreError> {
-        problem.validate()?;
-        let mut objective = core::mem::take(&mut self.objective);
-        objective.prepare(problem, self.settings.swarm.penalty);
-        let result = self.minimize(&mut objective, warm_start);
-        self.objective = objective;
-        Ok(result.into_solution(problem))
+        self.solve_observed(problem, warm_start, &mut ())
     }
 }
 
 impl PsoSolver {
+    /// As [`Solver::solve`], with `observer` watching the generations (same result).
+    ///
+    /// # Errors
+    /// [`CoreError::DimensionMismatch`] for an inconsistent problem.
+    pub fn solve_observed<W: SwarmObserver + ?Sized>(
+        &mut self,
+        problem: &QpProblem,
+        warm_start: Option<&[f64]>,
+        observer: &mut W,
+    ) -> Result<Solution, CoreError> {
+        problem.validate()?;
+        let mut objective = core::mem::take(&mut self.objective);
+        objective.prepare(problem, self.settings.swarm.penalty);
+        let result = self.minimize_observed(&mut objective, warm_start, observer);
+        self.objective = objective;
+        Ok(result.into_solution(problem))
+    }
+
     /// Minimises any [`SwarmObjective`] over its box; `warm_start` seeds one particle if the
     /// settings allow it.
     pub fn minimize<O: SwarmObjective + ?Sized>(
         &mut self,
         objective: &mut O,
         warm_start: Option<&[f64]>,
+    ) -> SwarmResult {
+        self.minimize_observed(objective, warm_start, &mut ())
+    }
+
+    /// As [`minimize`](Self::minimize), with `observer` watching every generation (same result).
+    #[inline]
+    pub fn minimize_observed<O: SwarmObjective + ?Sized, W: SwarmObserver + ?Sized>(
+        &mut self,
+        objective: &mut O,
+        warm_start: Option<&[f64]>,
+        observer: &mut W,
     ) -> SwarmResult {
         let PsoSettings {
             swarm,
@@ -118,6 +144,8 @@ impl PsoSolver {
         let warm = if swarm.warm_start { warm_start } else { None };
         let p = &mut self.particles;
         p.initialize(objective, count, warm, &mut self.rng);
+        observer.begin(objective.lower(), objective.upper(), count);
+        observer.generation(0, p, None);
         // A local copy keeps the generator's state in registers.
         let mut rng = self.rng.clone();
 
@@ -132,7 +160,7 @@ impl PsoSolver {
             }
         }
 
-        for _ in 0..swarm.iterations {
+        for t in 0..swarm.iterations {
             // The generation's (r₁, r₂), coordinate by coordinate, particle by particle.
             self.draws.resize(n * count, (0.0, 0.0));
             for draw in &mut self.draws {
@@ -158,6 +186,7 @@ impl PsoSolver {
             objective.evaluate(&p.position, &mut p.cost);
             p.keep_better();
             p.elect_leader();
+            observer.generation(t + 1, p, None);
         }
         self.rng = rng;
         p.result(n, swarm.iterations)

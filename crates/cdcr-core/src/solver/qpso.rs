@@ -16,7 +16,9 @@ use crate::cost::{QpProblem, check_range};
 use crate::error::CoreError;
 
 use super::rng::{NaturalLog, SwarmRng};
-use super::swarm::{Objective, Particles, SwarmObjective, SwarmResult, SwarmSettings, clamp};
+use super::swarm::{
+    Objective, Particles, SwarmObjective, SwarmObserver, SwarmResult, SwarmSettings, clamp, mean_of,
+};
 use super::{Solution, Solver};
 
 /// Settings of [`QpsoSolver`].
@@ -105,16 +107,29 @@ impl Solver for QpsoSolver {
         problem: &QpProblem,
         warm_start: Option<&[f64]>,
     ) -> Result<Solution, CoreError> {
-        problem.validate()?;
-        let mut objective = core::mem::take(&mut self.objective);
-        objective.prepare(problem, self.settings.swarm.penalty);
-        let result = self.minimize(&mut objective, warm_start);
-        self.objective = objective;
-        Ok(result.into_solution(problem))
+        self.solve_observed(problem, warm_start, &mut ())
     }
 }
 
 impl QpsoSolver {
+    /// As [`Solver::solve`], with `observer` watching the generations (same result).
+    ///
+    /// # Errors
+    /// [`CoreError::DimensionMismatch`] for an inconsistent problem.
+    pub fn solve_observed<W: SwarmObserver + ?Sized>(
+        &mut self,
+        problem: &QpProblem,
+        warm_start: Option<&[f64]>,
+        observer: &mut W,
+    ) -> Result<Solution, CoreError> {
+        problem.validate()?;
+        let mut objective = core::mem::take(&mut self.objective);
+        objective.prepare(problem, self.settings.swarm.penalty);
+        let result = self.minimize_observed(&mut objective, warm_start, observer);
+        self.objective = objective;
+        Ok(result.into_solution(problem))
+    }
+
     /// Minimises any [`SwarmObjective`] over its box; `warm_start` seeds one particle if the
     /// settings allow it.
     pub fn minimize<O: SwarmObjective + ?Sized>(
@@ -122,11 +137,24 @@ impl QpsoSolver {
         objective: &mut O,
         warm_start: Option<&[f64]>,
     ) -> SwarmResult {
+        self.minimize_observed(objective, warm_start, &mut ())
+    }
+
+    /// As [`minimize`](Self::minimize), with `observer` watching every generation (same result).
+    #[inline]
+    pub fn minimize_observed<O: SwarmObjective + ?Sized, W: SwarmObserver + ?Sized>(
+        &mut self,
+        objective: &mut O,
+        warm_start: Option<&[f64]>,
+        observer: &mut W,
+    ) -> SwarmResult {
         let swarm = self.settings.swarm;
         let (n, count) = (objective.dim(), swarm.particles);
         let warm = if swarm.warm_start { warm_start } else { None };
         let p = &mut self.particles;
         p.initialize(objective, count, warm, &mut self.rng);
+        observer.begin(objective.lower(), objective.upper(), count);
+        observer.generation(0, p, Some(self.settings.eta(0, swarm.iterations)));
         // A local copy keeps the generator's state in registers.
         let mut rng = self.rng.clone();
         #[allow(clippy::cast_precision_loss)]
@@ -150,13 +178,8 @@ impl QpsoSolver {
             }
             for d in 0..n {
                 let range = d * count..(d + 1) * count;
-                // Eq 26: mbest, the mean of the personal bests, in four interleaved partial
-                // sums (a fixed order, so the same bits everywhere).
-                let mut partial = [0.0f64; 4];
-                for (i, &b) in p.best[range.clone()].iter().enumerate() {
-                    partial[i % 4] += b;
-                }
-                let mean_best = ((partial[0] + partial[1]) + (partial[2] + partial[3])) * inv_count;
+                // Eq 26: mbest, the mean of the personal bests.
+                let mean_best = mean_of(&p.best[range.clone()], inv_count);
                 let global = p.leader_coordinate(d);
                 let (lo, hi) = (objective.lower()[d], objective.upper()[d]);
                 let moving = p.position[range.clone()].iter_mut();
@@ -172,6 +195,9 @@ impl QpsoSolver {
             objective.evaluate(&p.position, &mut p.cost);
             p.keep_better();
             p.elect_leader();
+            let next =
+                (t + 1 < swarm.iterations).then(|| self.settings.eta(t + 1, swarm.iterations));
+            observer.generation(t + 1, p, next);
         }
         self.rng = rng;
         p.result(n, swarm.iterations)

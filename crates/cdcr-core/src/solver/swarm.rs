@@ -1,5 +1,6 @@
-//! What PSO and QPSO share: their budget, the objective they minimise and the particles'
-//! storage.
+//! What PSO and QPSO share: their budget, the objective they minimise, the particles' storage,
+//! and an opt-in, read-only observer of the generations ([`SwarmObserver`], recorded by
+//! [`SwarmTrace`]) for teaching and inspection.
 //!
 //! The objective of a decision `x = ΔW` inside the box is
 //! `xᵀ·H·x + L·x + c + ρ·ε(x)² + μ·Σ max(0, hard-row violation)²`, where `ε(x)` is the smallest
@@ -503,6 +504,107 @@ impl Particles {
             iterations,
             evaluations: self.count * (iterations + 1),
         }
+    }
+}
+
+/// The mean of `values` (eq 26's `mbest` along one coordinate, `inv_count = 1/N`), in four
+/// interleaved partial sums: a fixed order, so the same bits everywhere.
+#[inline(always)]
+pub(crate) fn mean_of(values: &[f64], inv_count: f64) -> f64 {
+    let mut partial = [0.0f64; 4];
+    for (i, &b) in values.iter().enumerate() {
+        partial[i % 4] += b;
+    }
+    ((partial[0] + partial[1]) + (partial[2] + partial[3])) * inv_count
+}
+
+/// Watches a swarm minimise, generation by generation, without changing it: the swarms call it
+/// with shared references only, so a solve gives the same bits watched or not. `()` watches
+/// nothing; the solvers' plain `minimize` passes it, and the calls compile away.
+pub trait SwarmObserver {
+    /// A solve begins: `count` particles in the box `[lower, upper]`.
+    fn begin(&mut self, lower: &[f64], upper: &[f64], count: usize) {
+        let _ = (lower, upper, count);
+    }
+
+    /// Generation `t` (0: the initial scatter) is evaluated and the personal and global bests
+    /// updated. `eta` is QPSO's contraction–expansion coefficient for the move from this
+    /// generation to the next (`None` for PSO and after the last generation).
+    fn generation(&mut self, t: usize, particles: &Particles, eta: Option<f64>) {
+        let _ = (t, particles, eta);
+    }
+}
+
+impl SwarmObserver for () {}
+
+/// A record of one solve's generations (the [`SwarmObserver`] for a live view of the swarm):
+/// per generation, every particle's position, the global best and its cost, `mbest` and `η`.
+/// Empty (no particles) until a swarm has run.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SwarmTrace {
+    /// Dimension of the search space (`2·Md`: the increments `ΔW`).
+    pub dim: usize,
+    /// Particles `N`.
+    pub particles: usize,
+    /// Lower corner of the box.
+    pub lower: Vec<f64>,
+    /// Upper corner of the box.
+    pub upper: Vec<f64>,
+    /// Positions, coordinate by coordinate as the swarm stores them: coordinate `d` of particle
+    /// `i` at generation `g` is `positions[(g·dim + d)·N + i]`.
+    pub positions: Vec<f64>,
+    /// The global best `P_g` after each generation: `leader[g·dim + d]`.
+    pub leader: Vec<f64>,
+    /// Its cost under the swarm's objective, per generation.
+    pub leader_cost: Vec<f64>,
+    /// `mbest`, the mean of the personal bests (eq 26), after each generation:
+    /// `mean_best[g·dim + d]` (the value QPSO's next move uses).
+    pub mean_best: Vec<f64>,
+    /// QPSO's `η` for the move from each generation to the next; NaN for PSO and the last.
+    pub eta: Vec<f64>,
+}
+
+impl SwarmTrace {
+    /// Generations recorded (the initial scatter and every iteration: `iterations + 1`).
+    #[must_use]
+    pub fn generations(&self) -> usize {
+        self.leader_cost.len()
+    }
+
+    /// Coordinate `d` of every particle at generation `g`.
+    #[must_use]
+    pub fn coordinate(&self, g: usize, d: usize) -> &[f64] {
+        let start = (g * self.dim + d) * self.particles;
+        &self.positions[start..start + self.particles]
+    }
+}
+
+impl SwarmObserver for SwarmTrace {
+    fn begin(&mut self, lower: &[f64], upper: &[f64], count: usize) {
+        *self = Self {
+            dim: lower.len(),
+            particles: count,
+            lower: lower.to_vec(),
+            upper: upper.to_vec(),
+            ..Self::default()
+        };
+    }
+
+    fn generation(&mut self, _t: usize, particles: &Particles, eta: Option<f64>) {
+        let count = particles.count;
+        #[allow(clippy::cast_precision_loss)]
+        let inv_count = 1.0 / count as f64;
+        self.positions
+            .extend_from_slice(&particles.position[..self.dim * count]);
+        for d in 0..self.dim {
+            self.leader.push(particles.leader_coordinate(d));
+            self.mean_best.push(mean_of(
+                &particles.best[d * count..(d + 1) * count],
+                inv_count,
+            ));
+        }
+        self.leader_cost.push(particles.best_cost[particles.leader]);
+        self.eta.push(eta.unwrap_or(f64::NAN));
     }
 }
 
