@@ -33,45 +33,6 @@ function arcFrame(theta, alpha, s, position, quaternion) {
 const SIDES = Array.from({ length: TUBE_SIDES }, (_, j) => new THREE.Vector3(Math.cos((2 * Math.PI * j) / TUBE_SIDES), Math.sin((2 * Math.PI * j) / TUBE_SIDES), 0));
 const HOLES = [0, 1, 2, 3].map((i) => new THREE.Vector3(ROUTING * Math.cos((i * Math.PI) / 2), ROUTING * Math.sin((i * Math.PI) / 2), 0));
 
-// A disk of `radius` and `thickness` about the z axis, `segments` around. Unlike
-// CylinderGeometry's fans, each face is triangulated as a zig-zag strip of chords across the
-// disk: triangles that are short across rather than long and thin from the centre, which a
-// software rasterizer (SwiftShader, headless or without a GPU) draws several times faster.
-function diskGeometry(radius, thickness, segments) {
-  const position = [], normal = [], index = [];
-  const ring = (z, nz) => {
-    const first = position.length / 3;
-    for (let j = 0; j < segments; j++) {
-      const a = (2 * Math.PI * j) / segments;
-      position.push(radius * Math.cos(a), radius * Math.sin(a), z);
-      normal.push(nz ? 0 : Math.cos(a), nz ? 0 : Math.sin(a), nz);
-    }
-    return first;
-  };
-  // The rim: quads between the two edges, normals outwards.
-  const low = ring(-thickness / 2, 0), high = ring(thickness / 2, 0);
-  for (let j = 0; j < segments; j++) {
-    const k = (j + 1) % segments;
-    index.push(low + j, low + k, high + j, low + k, high + k, high + j);
-  }
-  // The faces: vertices 0…n−1 counter-clockwise, triangles (a, a+1, b) and (a, b−1, b) closing
-  // in from both ends; the bottom face is wound the other way round to face −z.
-  for (const [z, nz] of [[thickness / 2, 1], [-thickness / 2, -1]]) {
-    const base = ring(z, nz);
-    const face = (i, j, k) => (nz > 0 ? index.push(base + i, base + j, base + k) : index.push(base + i, base + k, base + j));
-    for (let a = 0, b = segments - 1; b - a > 1;) {
-      face(a, a + 1, b);
-      a++;
-      if (b - a > 1) { face(a, b - 1, b); b--; }
-    }
-  }
-  const g = new THREE.BufferGeometry();
-  g.setAttribute("position", new THREE.Float32BufferAttribute(position, 3));
-  g.setAttribute("normal", new THREE.Float32BufferAttribute(normal, 3));
-  g.setIndex(index);
-  return g;
-}
-
 // Scratch objects for `Robot.pose` (no allocation per frame).
 const frame = { position: new THREE.Vector3(), quaternion: new THREE.Quaternion() };
 const offset = new THREE.Vector3();
@@ -115,7 +76,7 @@ class Robot {
     tube.boundingSphere = REACH.clone();
     this.backbone = new THREE.Mesh(tube, materials.tube);
     // The disks, the top one lighter.
-    const disk = diskGeometry(DISK_RADIUS, 0.4, 32);
+    const disk = new THREE.CylinderGeometry(DISK_RADIUS, DISK_RADIUS, 0.4, 32).rotateX(Math.PI / 2);
     this.disks = new THREE.InstancedMesh(disk, materials.disks, DISKS);
     this.disks.instanceMatrix.setUsage(THREE.DynamicDrawUsage);
     const grey = new THREE.Color();
