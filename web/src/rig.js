@@ -124,6 +124,11 @@ function build(section) {
           <button id="rig-stop" type="button">Stop</button>
           <button id="rig-reset" type="button">Reset e-stop</button>
         </div>
+        <div class="buttons">
+          <label>θ (rad) <input id="rig-jog-theta" type="number" step="0.05" min="0" value="0.5"></label>
+          <label>α (rad) <input id="rig-jog-alpha" type="number" step="0.1" value="0"></label>
+          <button id="rig-jog" type="button" title="Move to this bend at bounded rates">Jog</button>
+        </div>
         <div id="rig-error" role="alert" hidden></div>
       </div>
       <div>
@@ -141,7 +146,8 @@ function build(section) {
       <h3>Prediction against measurement</h3>
       <p>Run on rig sends the experiment above to the bridge; at the same time the browser simulates
       the same configuration (its simulated robot included), so the rig's robot (orange) and the
-      browser's (pale teal) can be compared step by step. The bridge checks every command against the
+      browser's (pale teal) can be compared step by step. Jog moves the rig to a bend θ in the
+      plane α at bounded rates (the bridge refuses targets beyond the rig's limits). The bridge checks every command against the
       rig's limits; the operator's page sends a heartbeat every ${HEARTBEAT_MS} ms, and the rig stops by
       itself when they stop (the page closed, frozen for a second or cut off). Anyone may e-stop; only the operator resets it.</p>
     </aside>`;
@@ -153,6 +159,12 @@ function build(section) {
   $("rig-release").onclick = () => send("release_lease");
   $("rig-run").onclick = runOnRig;
   $("rig-stop").onclick = () => send("stop");
+  $("rig-jog").onclick = () => {
+    const theta = Number($("rig-jog-theta").value), alpha = Number($("rig-jog-alpha").value);
+    // The bridge checks the target against the rig's limits and answers with the reason.
+    if (!Number.isFinite(theta) || !Number.isFinite(alpha)) setError("Jog: θ and α must be numbers.");
+    else send("jog", { theta, alpha });
+  };
   $("rig-reset").onclick = () => send("reset_estop");
   $("rig-estop").onclick = estop;
   draw();
@@ -293,6 +305,9 @@ function event(m) {
       break;
     case "fault":
       setError(`Rig fault: ${m.reason}`);
+      break;
+    case "jog_done":
+      rig.jogDone = m.target;
       break;
     case "run_finished":
       if (rig.run?.id === m.run) rig.run.status = m.status;

@@ -171,6 +171,19 @@ test("Escape e-stops; Reset clears it", { skip }, async () => {
   assert.notEqual(after.mode, "estopped");
 });
 
+test("jog moves the rig to a bend; a target beyond the limits is refused", { skip }, async () => {
+  assert.equal((await rigState()).role, "operator");
+  await page.fill("#rig-jog-theta", "9");
+  await page.click("#rig-jog");
+  await page.waitForFunction(() => /out_of_range/.test(document.getElementById("rig-error").textContent), null, { timeout: 5_000 });
+  await page.fill("#rig-jog-theta", "0.6");
+  await page.fill("#rig-jog-alpha", "1.2");
+  await page.click("#rig-jog");
+  await page.waitForFunction(() => Array.isArray(window.cdcrRig.jogDone), null, { timeout: 20_000 });
+  const { state } = await page.evaluate(() => ({ state: window.cdcrRig.state }));
+  assert.ok(Math.abs(state[3] - 0.6) < 0.1, `θ = ${state[3]}`);
+});
+
 test("the bridge killed and restarted: the panel reconnects and says so", { skip }, async () => {
   const port = new URL(bridge.url).port;
   await killBridge();
