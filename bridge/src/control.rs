@@ -19,7 +19,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use cdcr_core::controller::TrackingController;
-use cdcr_core::experiment::ExperimentConfig;
+use cdcr_core::experiment::{ExperimentConfig, tracking_error};
 use cdcr_core::trajectory::ReferenceTrajectory;
 use cdcr_rig::rig::{Rig, RigSample};
 use tokio::sync::{oneshot, watch};
@@ -461,11 +461,6 @@ fn micros(d: Duration) -> f64 {
     d.as_secs_f64() * 1e6
 }
 
-fn distance(a: &[f64; 5], b: &[f64; 5]) -> f64 {
-    let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
-    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
-}
-
 impl ControlLoop {
     fn run(mut self) {
         if let Err(e) = self.rig.enable() {
@@ -844,7 +839,7 @@ impl ControlLoop {
             self.fault(format!("rig apply at step {k}: {e}"));
             return TickReport::default();
         }
-        let error = distance(
+        let error = tracking_error(
             sample.truth.as_ref().unwrap_or(&sample.estimate),
             &reference,
         );

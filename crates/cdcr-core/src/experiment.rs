@@ -338,13 +338,20 @@ impl StepRecord {
     /// Euclidean distance from the tip to the reference position, cm (the paper's error).
     #[must_use]
     pub fn tracking_error(&self) -> f64 {
-        let d = [
-            self.state[0] - self.reference[0],
-            self.state[1] - self.reference[1],
-            self.state[2] - self.reference[2],
-        ];
-        libm::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        tracking_error(&self.state, &self.reference)
     }
+}
+
+/// The paper's tracking error: the Euclidean distance between the tip positions of `state`
+/// and `reference` (`[x, y, z, θ, α]`), cm.
+#[must_use]
+pub fn tracking_error(state: &[f64; STATE_DIM], reference: &[f64; STATE_DIM]) -> f64 {
+    let d = [
+        state[0] - reference[0],
+        state[1] - reference[1],
+        state[2] - reference[2],
+    ];
+    libm::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
 }
 
 /// The log of a run.

@@ -374,7 +374,7 @@ impl Rig for PlantRig {
             cable_targets: self.plant.servo_targets(),
             servos: core::array::from_fn(|i| ServoReading {
                 position: spool.turns(encoders[i]),
-                speed: spool.turns(speeds[i]) - spool.zero,
+                speed: spool.motor_speed(speeds[i]),
                 current: None,
                 enabled: self.enabled,
                 alarms: 0,

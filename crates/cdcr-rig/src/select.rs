@@ -465,6 +465,24 @@ impl Rig for SimulatedDriverRig {
     }
 }
 
+/// The drivers on real buses opened by `open_bus`: the servos' bus, and the IMU's unless it is
+/// the same one; timed by the wall clock.
+fn hardware_rig(
+    kind: String,
+    config: &RigConfig,
+    servo: &str,
+    imu: &str,
+    open_bus: impl Fn(&str) -> Result<Box<dyn CanBus>, RigError>,
+) -> Result<DriverRig, RigError> {
+    let servo_bus = open_bus(servo)?;
+    let imu_bus = if imu == servo {
+        None
+    } else {
+        Some(open_bus(imu)?)
+    };
+    driver_rig(kind, config, servo_bus, imu_bus, wall_clock())
+}
+
 /// Opens the rig `spec` names, configured by `config`.
 ///
 /// # Errors
@@ -480,38 +498,20 @@ pub fn open(spec: &str, config: &RigConfig) -> Result<Box<dyn Rig>, RigError> {
             config.seed,
         )?),
         RigSpec::Sim => Box::new(SimulatedDriverRig::open(config)?),
-        RigSpec::SocketCan { servo, imu } => {
-            let servo_bus: Box<dyn CanBus> = Box::new(SocketCanBus::open(&servo)?);
-            let imu_bus: Option<Box<dyn CanBus>> = if imu == servo {
-                None
-            } else {
-                Some(Box::new(SocketCanBus::open(&imu)?))
-            };
-            Box::new(driver_rig(
-                format!("socketcan:{servo},{imu}"),
-                config,
-                servo_bus,
-                imu_bus,
-                wall_clock(),
-            )?)
-        }
-        RigSpec::Socketcand { addr, servo, imu } => {
-            let config = &config.with_extra_timeouts(config.socketcand_extra_timeout_ms);
-            let servo_bus: Box<dyn CanBus> =
-                Box::new(SocketcandClient::connect(&addr, &servo, timeout)?);
-            let imu_bus: Option<Box<dyn CanBus>> = if imu == servo {
-                None
-            } else {
-                Some(Box::new(SocketcandClient::connect(&addr, &imu, timeout)?))
-            };
-            Box::new(driver_rig(
-                format!("socketcand:{addr}:{servo},{imu}"),
-                config,
-                servo_bus,
-                imu_bus,
-                wall_clock(),
-            )?)
-        }
+        RigSpec::SocketCan { servo, imu } => Box::new(hardware_rig(
+            format!("socketcan:{servo},{imu}"),
+            config,
+            &servo,
+            &imu,
+            |bus| Ok(Box::new(SocketCanBus::open(bus)?)),
+        )?),
+        RigSpec::Socketcand { addr, servo, imu } => Box::new(hardware_rig(
+            format!("socketcand:{addr}:{servo},{imu}"),
+            &config.with_extra_timeouts(config.socketcand_extra_timeout_ms),
+            &servo,
+            &imu,
+            |bus| Ok(Box::new(SocketcandClient::connect(&addr, bus, timeout)?)),
+        )?),
     })
 }
 

@@ -159,6 +159,12 @@ impl Spool {
         turns_per_s * self.direction * core::f64::consts::TAU * self.radius / self.gear_ratio
     }
 
+    /// Motor speed, turns/s, for a cable speed of `cable_speed` cm/s.
+    #[must_use]
+    pub fn motor_speed(&self, cable_speed: f64) -> f64 {
+        self.direction * cable_speed * self.gear_ratio / (core::f64::consts::TAU * self.radius)
+    }
+
     /// Checks the spool is physical.
     ///
     /// # Errors
@@ -207,6 +213,7 @@ mod tests {
         // 200 rpm at the motor through 6:1 onto a 1 cm spool: the plant's 3.49 cm/s.
         let d = Spool::default();
         assert!((d.cable_speed(200.0 / 60.0) - 3.4907).abs() < 1e-4);
+        assert!((s.cable_speed(s.motor_speed(2.5)) - 2.5).abs() < 1e-12);
         assert!(Spool { radius: 0.0, ..d }.validate().is_err());
         assert!(
             Spool {

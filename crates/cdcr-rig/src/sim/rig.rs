@@ -157,7 +157,7 @@ impl SimRig {
         let speeds = self.plant.servo_speeds();
         for (i, servo) in self.servos.iter().enumerate() {
             let turns = servo.spool.turns(encoders[i]);
-            let speed = servo.spool.turns(speeds[i]) - servo.spool.zero;
+            let speed = servo.spool.motor_speed(speeds[i]);
             servo
                 .device
                 .lock()
