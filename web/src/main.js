@@ -420,6 +420,8 @@ async function main() {
   };
   $("share").onclick = share;
   $("reset-view").onclick = () => view.resetView();
+  $("drawing").value = view.drawing;
+  $("drawing").onchange = () => view.setDrawing($("drawing").value);
   $("replay").onclick = () => (replay ? stopReplay() : startReplay());
   $("replay-pos").oninput = () => {
     stopReplay();

@@ -3,6 +3,7 @@
 // tip paths. Robot coordinates (cm, z up) are used directly as three.js world coordinates.
 import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
+import { CanvasPainter } from "./painter.js";
 
 export const LENGTH = 30; // backbone length l, cm
 const DISKS = 6; // joint disks, the first at the base
@@ -60,7 +61,12 @@ function robotMaterials(color, ghost) {
 class Robot {
   constructor(scene, color, ghost) {
     const materials = robotMaterials(color, ghost);
+    this.color = new THREE.Color(color).getHex(); // sRGB 0xrrggbb
+    this.ghost = ghost;
+    // What CanvasPainter needs to draw this robot from its buffers.
+    this.shape = { arcPoints: ARC_POINTS, sides: TUBE_SIDES, cableColors: CABLE_COLORS, diskRadius: DISK_RADIUS };
     this.group = new THREE.Group();
+    this.group.userData.robot = this;
     // The backbone: a tube of TUBE_SIDES vertices around each arc frame.
     const tube = new THREE.BufferGeometry();
     tube.setAttribute("position", new THREE.BufferAttribute(new Float32Array(ARC_POINTS * TUBE_SIDES * 3), 3).setUsage(THREE.DynamicDrawUsage));
@@ -155,19 +161,20 @@ function isSoftwareGl() {
   return /swiftshader|llvmpipe|software/i.test(name);
 }
 
+// The two ways the view is drawn: "webgl" (three.js's WebGLRenderer) and "2d" (CanvasPainter,
+// a 2-D canvas). The default is WebGL with a GPU and the 2-D canvas where WebGL runs in software,
+// where a WebGL frame of this scene costs ~20 ms of CPU and a 2-D one a few (BENCHMARKS.md).
+export const DRAWINGS = ["webgl", "2d"];
+
 export class RobotView {
-  constructor(canvas) {
+  constructor(canvas, drawing = null) {
     this.canvas = canvas;
-    // Software WebGL (SwiftShader, e.g. headless or without a GPU) cannot afford multisampling.
+    // Software WebGL: SwiftShader or llvmpipe (headless browsers, machines without a GPU).
     this.software = isSoftwareGl();
-    // Opaque (the scene has a background): the compositor need not blend the canvas over the page.
-    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: !this.software, alpha: false });
-    this.renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0xf4f6fa);
     this.camera = new THREE.PerspectiveCamera(45, 1, 0.1, 1000);
     this.camera.up.set(0, 0, 1);
-    this.controls = new OrbitControls(this.camera, canvas);
     this.scene.add(new THREE.HemisphereLight(0xffffff, 0x667788, 2.2));
     const sun = new THREE.DirectionalLight(0xffffff, 1.5);
     sun.position.set(30, -40, 60);
@@ -175,24 +182,59 @@ export class RobotView {
     // The base: a plate under the first disk, and a grid on the z = 0 plane.
     const base = new THREE.Mesh(new THREE.BoxGeometry(10, 10, 1), new THREE.MeshStandardMaterial({ color: 0x555b66 }));
     base.position.z = -0.7;
+    base.userData.under = true; // under everything else (for CanvasPainter)
     this.scene.add(base);
     const grid = new THREE.GridHelper(60, 12, 0xb0b8c4, 0xd6dbe3).rotateX(Math.PI / 2);
     grid.position.z = -1.2;
+    grid.userData.under = true;
     this.scene.add(grid);
     this.robots = [];
     this.traces = [];
     this.reference = null;
+    this.resizer = new ResizeObserver(() => this.resize());
+    this.setDrawing(drawing ?? (this.software ? "2d" : "webgl"));
     this.resetView();
-    this.resize();
-    new ResizeObserver(() => this.resize()).observe(canvas);
-    // Render on demand: only frames after a change (orbit, pose, path) are drawn.
+    // Render on demand: only frames after a change (orbit, pose, path, size) are drawn.
     this.dirty = true;
-    this.controls.addEventListener("change", () => { this.dirty = true; });
-    this.renderer.setAnimationLoop(() => {
+    const loop = () => {
+      requestAnimationFrame(loop);
       if (!this.dirty) return;
       this.dirty = false;
       this.renderer.render(this.scene, this.camera);
-    });
+    };
+    requestAnimationFrame(loop);
+  }
+
+  // Draws the view with WebGL or a 2-D canvas (DRAWINGS). A canvas keeps the kind of context
+  // it was first given, so a change of drawing puts a fresh canvas (same id) in the old one's
+  // place; the camera, the orbit and the scene carry over.
+  setDrawing(drawing) {
+    if (!DRAWINGS.includes(drawing)) throw new Error(`unknown drawing ${drawing}`);
+    if (drawing === this.drawing) return;
+    if (this.renderer) {
+      const fresh = this.canvas.cloneNode(false);
+      this.resizer.unobserve(this.canvas);
+      this.canvas.replaceWith(fresh);
+      this.canvas = fresh;
+      this.renderer.dispose();
+      this.renderer.forceContextLoss?.();
+    }
+    this.drawing = drawing;
+    this.canvas.dataset.drawing = drawing;
+    // WebGL: opaque (the scene has a background), so the compositor need not blend the canvas
+    // over the page; no multisampling in software, which cannot afford it.
+    this.renderer = drawing === "webgl"
+      ? new THREE.WebGLRenderer({ canvas: this.canvas, antialias: !this.software, alpha: false })
+      : new CanvasPainter(this.canvas);
+    this.renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
+    const target = this.controls?.target.clone() ?? new THREE.Vector3(0, 0, 15);
+    this.controls?.dispose();
+    this.controls = new OrbitControls(this.camera, this.canvas);
+    this.controls.target.copy(target);
+    this.controls.update();
+    this.controls.addEventListener("change", () => { this.dirty = true; });
+    this.resizer.observe(this.canvas);
+    this.resize();
   }
 
   resize() {
@@ -217,7 +259,7 @@ export class RobotView {
     this.setRobots(colors);
     this.setReference([0, 0, 30, 0, 0, 1, 1, 30, 0, 0]);
     this.setTraces([{ columns: { x: [0, 1], y: [0, 1], z: [30, 30] } }], colors);
-    this.renderer.compile(this.scene, this.camera);
+    this.renderer.compile?.(this.scene, this.camera);
     this.renderer.render(this.scene, this.camera);
     this.setRobots(colors.slice(0, 1));
     this.setTraces([], colors);
@@ -275,10 +317,10 @@ export class RobotView {
   }
 
   // Live poses while the worker runs: states are [x, y, z, θ, α] per robot. At most 20 times
-  // a second (10 in software GL) to leave the main thread free.
+  // a second (10 with WebGL in software) to leave the main thread free.
   showStates(states) {
     const now = performance.now();
-    if (now - (this.lastLive ?? 0) < (this.software ? 100 : 50)) return;
+    if (now - (this.lastLive ?? 0) < (this.software && this.drawing === "webgl" ? 100 : 50)) return;
     this.lastLive = now;
     this.dirty = true;
     states.forEach((s, i) => this.robots[i]?.pose(s[3], s[4]));

@@ -3,11 +3,14 @@
 // intervals of the 3D replay of a circle run with qpso-mpc, pso-mpc and mpc
 // (requestAnimationFrame callbacks over ~3 s of replay at 0.25× so it does not end first):
 // mean frame rate, median, 99th percentile and longest interval, and how many exceed 20 ms.
-// Each run loads a fresh page; prints a JSON line per run, then (with several runs) a summary
-// of each figure as [min, median, max]. Other work on the cores shows up as long frames, so
-// the machine's load average is printed beside the figures, and (on Linux) the CPU time that
-// all of Chromium's processes spent per frame of the replay, which other load changes little.
-// `node web/tests/measure.mjs [--runs N] [screenshot.png]`
+// Each run loads a fresh page per drawing of the 3D view ("2d" and "webgl", or the one given
+// by --drawing) and then measures the floor: a page that only moves a square each frame, the
+// best this browser on this machine can do. Side by side in one run, so that the machine's
+// noise touches all alike. Prints a JSON line per page, then (with several runs) a summary of
+// each figure as [min, median, max] per page. The machine's load average is printed beside the
+// figures, and (on Linux) the CPU time that all of Chromium's processes spent per frame, which
+// other load changes little.
+// `node web/tests/measure.mjs [--runs N] [--drawing 2d|webgl] [screenshot.png]`
 import { readdirSync, readFileSync } from "node:fs";
 import { loadavg } from "node:os";
 import { chromium } from "playwright-core";
@@ -16,6 +19,8 @@ import { serve } from "./serve.mjs";
 const args = process.argv.slice(2);
 const runsAt = args.indexOf("--runs");
 const runs = runsAt >= 0 ? Number(args.splice(runsAt, 2)[1]) : 1;
+const drawingAt = args.indexOf("--drawing");
+const drawings = drawingAt >= 0 ? [args.splice(drawingAt, 2)[1]] : ["2d", "webgl"];
 const shot = args[0];
 const LONG_MS = 20;
 
@@ -48,7 +53,57 @@ function descendantsCpuMs(root = process.pid) {
   }
 }
 
-async function measure(browser, server, last) {
+// The frame intervals of ~3 s of requestAnimationFrame callbacks in `page`.
+const frameGaps = (page) => page.evaluate(() => new Promise((resolve) => {
+  const gaps = [];
+  let start = null;
+  let last = null;
+  const tick = (now) => {
+    if (start === null) start = now;
+    else gaps.push(now - last);
+    last = now;
+    if (now - start < 3000) requestAnimationFrame(tick);
+    else resolve({ gaps, seconds: (now - start) / 1000 });
+  };
+  requestAnimationFrame(tick);
+}));
+
+// The frame figures of `gaps` over `seconds`, with Chromium's CPU time per frame.
+function frameFigures({ gaps, seconds }, cpuMs) {
+  const sorted = [...gaps].sort((a, b) => a - b);
+  return {
+    frames: sorted.length,
+    seconds: round(seconds, 3),
+    fps_mean: round(sorted.length / seconds, 2),
+    frame_p50_ms: round(quantile(sorted, 0.5)),
+    frame_p99_ms: round(quantile(sorted, 0.99)),
+    frame_max_ms: round(sorted.at(-1)),
+    [`frames_over_${LONG_MS}ms`]: sorted.filter((g) => g > LONG_MS).length,
+    chromium_cpu_ms_per_frame: cpuMs === null ? null : round(cpuMs / (sorted.length + 1), 2),
+  };
+}
+
+// The floor: a page that moves a square by a pixel each frame and does nothing else.
+async function measureFloor(browser) {
+  const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
+  try {
+    const page = await context.newPage();
+    await page.setContent(`<div id="d" style="width:100px;height:100px;background:#1f77b4"></div><script>
+      let x = 0; const d = document.getElementById("d");
+      const move = () => { d.style.transform = "translateX(" + (x++ % 600) + "px)"; requestAnimationFrame(move); };
+      requestAnimationFrame(move);</script>`);
+    await page.waitForTimeout(500);
+    const load = loadavg()[0];
+    const cpuBefore = descendantsCpuMs();
+    const replay = await frameGaps(page);
+    const cpuAfter = descendantsCpuMs();
+    return { page: "floor", ...frameFigures(replay, cpuBefore === null ? null : cpuAfter - cpuBefore), load_average: [round(load, 2), round(loadavg()[0], 2)] };
+  } finally {
+    await context.close();
+  }
+}
+
+async function measure(browser, server, drawing, last) {
   const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
   try {
     const page = await context.newPage();
@@ -59,6 +114,10 @@ async function measure(browser, server, last) {
       dom_content_loaded_ms: performance.getEntriesByType("navigation")[0].domContentLoadedEventEnd,
     }));
 
+    // The page starts with its default drawing (the 2-D canvas in software WebGL); time to
+    // interactive is that drawing's only, so it is not given for the other.
+    const loadedWith = await page.getAttribute("#view", "data-drawing");
+    await page.selectOption("#drawing", drawing);
     await page.selectOption("#task", "circle");
     for (const c of ["pso-mpc", "mpc"]) await page.check(`input[name=controller][value="${c}"]`);
     const runStart = Date.now();
@@ -71,36 +130,18 @@ async function measure(browser, server, last) {
     const load = loadavg()[0];
     const cpuBefore = descendantsCpuMs();
     await page.click("#replay");
-    const replay = await page.evaluate(() => new Promise((resolve) => {
-      const gaps = [];
-      let start = null;
-      let last = null;
-      const tick = (now) => {
-        if (start === null) start = now;
-        else gaps.push(now - last);
-        last = now;
-        if (now - start < 3000) requestAnimationFrame(tick);
-        else resolve({ gaps, seconds: (now - start) / 1000, still_replaying: document.getElementById("replay").textContent === "Stop" });
-      };
-      requestAnimationFrame(tick);
-    }));
+    const replay = await frameGaps(page);
     const cpuAfter = descendantsCpuMs();
+    const stillReplaying = (await page.textContent("#replay")) === "Stop";
     if (last && shot) await page.screenshot({ path: shot, fullPage: true });
-    const sorted = [...replay.gaps].sort((a, b) => a - b);
     return {
-      tti_ms: round(tti.tti_ms),
-      dom_content_loaded_ms: round(tti.dom_content_loaded_ms),
+      page: `cdcr (${await page.getAttribute("#view", "data-drawing")})`,
+      tti_ms: loadedWith === drawing ? round(tti.tti_ms) : undefined,
+      dom_content_loaded_ms: loadedWith === drawing ? round(tti.dom_content_loaded_ms) : undefined,
       run_ms: runMs,
       controllers: await page.evaluate(() => window.cdcr.runs.map((r) => r.controller)),
-      frames: sorted.length,
-      seconds: round(replay.seconds, 3),
-      fps_mean: round(sorted.length / replay.seconds, 2),
-      frame_p50_ms: round(quantile(sorted, 0.5)),
-      frame_p99_ms: round(quantile(sorted, 0.99)),
-      frame_max_ms: round(sorted.at(-1)),
-      [`frames_over_${LONG_MS}ms`]: sorted.filter((g) => g > LONG_MS).length,
-      chromium_cpu_ms_per_frame: cpuBefore === null ? null : round((cpuAfter - cpuBefore) / (sorted.length + 1), 2),
-      still_replaying: replay.still_replaying,
+      ...frameFigures(replay, cpuBefore === null ? null : cpuAfter - cpuBefore),
+      still_replaying: stillReplaying,
       load_average: [round(load, 2), round(loadavg()[0], 2)],
     };
   } finally {
@@ -116,17 +157,25 @@ const browser = await chromium.launch({
 try {
   const results = [];
   for (let i = 0; i < runs; i++) {
-    const r = await measure(browser, server, i === runs - 1);
-    results.push(r);
-    console.log(JSON.stringify(r));
+    for (const [j, drawing] of drawings.entries()) {
+      const r = await measure(browser, server, drawing, i === runs - 1 && j === 0);
+      results.push(r);
+      console.log(JSON.stringify(r));
+    }
+    const floor = await measureFloor(browser);
+    results.push(floor);
+    console.log(JSON.stringify(floor));
   }
   if (runs > 1) {
-    const summary = { runs };
-    for (const key of ["tti_ms", "fps_mean", "frame_p99_ms", "frame_max_ms", `frames_over_${LONG_MS}ms`, "chromium_cpu_ms_per_frame"]) {
-      const v = results.map((r) => r[key]).sort((a, b) => a - b);
-      summary[key] = [v[0], v[Math.floor((v.length - 1) / 2)], v.at(-1)];
+    for (const name of [...new Set(results.map((r) => r.page))]) {
+      const mine = results.filter((r) => r.page === name);
+      const summary = { page: name, runs: mine.length };
+      for (const key of ["tti_ms", "fps_mean", "frame_p99_ms", "frame_max_ms", `frames_over_${LONG_MS}ms`, "chromium_cpu_ms_per_frame"]) {
+        const v = mine.map((r) => r[key]).filter((x) => x !== undefined).sort((a, b) => a - b);
+        if (v.length) summary[key] = [v[0], v[Math.floor((v.length - 1) / 2)], v.at(-1)];
+      }
+      console.log(JSON.stringify({ summary }));
     }
-    console.log(JSON.stringify({ summary }));
   }
 } finally {
   await browser.close();

@@ -88,6 +88,70 @@ test("the 3D canvas is not blank", async () => {
   await close();
 });
 
+// How much of the 9×9 square around each CSS pixel in `spots` of the 3D view (a screenshot)
+// is robot: a channel at least 90 away from the background's.
+async function robotShare(page, spots) {
+  const png = (await page.locator("#view").screenshot()).toString("base64");
+  return page.evaluate(async ({ data, spots }) => {
+    const image = new Image();
+    image.src = `data:image/png;base64,${data}`;
+    await image.decode();
+    const canvas = new OffscreenCanvas(image.width, image.height);
+    const ctx = canvas.getContext("2d");
+    ctx.drawImage(image, 0, 0);
+    const bg = [0xf4, 0xf6, 0xfa];
+    return spots.map(([x, y]) => {
+      const px = ctx.getImageData(Math.round(x) - 4, Math.round(y) - 4, 9, 9).data;
+      let robot = 0;
+      for (let i = 0; i < px.length; i += 4) if (Math.max(...[0, 1, 2].map((c) => Math.abs(px[i + c] - bg[c]))) >= 90) robot++;
+      return robot / 81;
+    });
+  }, { data: png, spots });
+}
+
+// Poses the view's robot at (θ, α) and returns where the camera projects the centres of its
+// backbone at arc fractions 0.5 and 0.75 (CSS pixels of the view), once a frame has drawn it.
+async function poseAndProject(page, theta, alpha) {
+  return page.evaluate(async ([theta, alpha]) => {
+    const view = window.cdcr.view;
+    const robot = view.robots[0];
+    robot.pose(theta, alpha);
+    view.dirty = true;
+    await new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)));
+    const p = robot.backbone.geometry.attributes.position.array;
+    const { arcPoints, sides } = robot.shape;
+    return [0.5, 0.75].map((s) => {
+      const k = Math.round(s * (arcPoints - 1));
+      const c = view.camera.position.clone().set(0, 0, 0);
+      for (let j = 0; j < sides; j++) c.x += p[3 * (k * sides + j)] / sides, c.y += p[3 * (k * sides + j) + 1] / sides, c.z += p[3 * (k * sides + j) + 2] / sides;
+      c.project(view.camera);
+      return [((c.x + 1) / 2) * view.canvas.clientWidth, ((1 - c.y) / 2) * view.canvas.clientHeight];
+    });
+  }, [theta, alpha]);
+}
+
+test("both drawings of the 3D view (2-D canvas and WebGL) put the robot where the camera projects it", async () => {
+  const { page, errors, close } = await open();
+  // Headless Chromium renders WebGL in software, so the page starts with the 2-D canvas.
+  assert.equal(await page.getAttribute("#view", "data-drawing"), "2d");
+  assert.equal(await page.inputValue("#drawing"), "2d");
+  for (const drawing of ["2d", "webgl", "2d"]) {
+    await page.selectOption("#drawing", drawing);
+    assert.equal(await page.getAttribute("#view", "data-drawing"), drawing);
+    const here = await poseAndProject(page, 0.9, 0.6);
+    const there = await poseAndProject(page, 0.9, 0.6 + Math.PI); // bent the other way
+    const atThere = await robotShare(page, there);
+    await poseAndProject(page, 0.9, 0.6);
+    const atHere = await robotShare(page, here);
+    const atThereNow = await robotShare(page, there);
+    for (const share of atHere) assert.ok(share >= 0.3, `${drawing}: the robot covers only ${share} of the spot it is projected to`);
+    for (const share of atThere) assert.ok(share >= 0.3, `${drawing}: bent the other way, the robot covers only ${share} of its spot`);
+    for (const share of atThereNow) assert.ok(share <= 0.1, `${drawing}: ${share} of the other pose's spot is still robot`);
+  }
+  assert.deepEqual(errors, []);
+  await close();
+});
+
 test("circle, qpso-mpc, ideal, seed 0 gives the native CLI's mean error", async () => {
   const native = nativeMetrics(["--task", "circle", "--controller", "qpso-mpc", "--plant", "ideal", "--seed", "0"]);
   const { page, errors, close } = await open();
