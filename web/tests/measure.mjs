@@ -5,12 +5,14 @@
 // mean frame rate, median, 99th percentile and longest interval, and how many exceed 20 ms.
 // Each run loads a fresh page per drawing of the 3D view ("2d" and "webgl", or the one given
 // by --drawing) and then measures the floor: a page that only moves a square each frame, the
-// best this browser on this machine can do. Side by side in one run, so that the machine's
-// noise touches all alike. Prints a JSON line per page, then (with several runs) a summary of
+// best this browser on this machine can do; and the machine itself: how often a process that
+// does nothing but read the clock for 3 s loses its CPU for longer than a frame (16.7 ms),
+// which drops a frame of any animation. Side by side in one run, so that the machine's noise
+// touches all alike. Prints a JSON line per page, then (with several runs) a summary of
 // each figure as [min, median, max] per page. The machine's load average is printed beside the
 // figures, and (on Linux) the CPU time that all of Chromium's processes spent per frame, which
 // other load changes little.
-// `node web/tests/measure.mjs [--runs N] [--drawing 2d|webgl] [screenshot.png]`
+// `node web/tests/measure.mjs [--runs N] [--drawing 2d|webgl] [--uncapped] [screenshot.png]`
 import { readdirSync, readFileSync } from "node:fs";
 import { loadavg } from "node:os";
 import { chromium } from "playwright-core";
@@ -19,6 +21,10 @@ import { serve } from "./serve.mjs";
 const args = process.argv.slice(2);
 const runsAt = args.indexOf("--runs");
 const runs = runsAt >= 0 ? Number(args.splice(runsAt, 2)[1]) : 1;
+// --uncapped: Chromium without its 60 Hz frame limit (--disable-frame-rate-limit), so that the
+// frame rate says how many frames a second the page could draw: its headroom over 60.
+const uncapped = args.includes("--uncapped");
+if (uncapped) args.splice(args.indexOf("--uncapped"), 1);
 const drawingAt = args.indexOf("--drawing");
 const drawings = drawingAt >= 0 ? [args.splice(drawingAt, 2)[1]] : ["2d", "webgl"];
 const shot = args[0];
@@ -103,6 +109,26 @@ async function measureFloor(browser) {
   }
 }
 
+// The machine: 3 s of reading the clock in a loop (with the browser idle between pages); every
+// gap longer than a frame is time this process was not running.
+function measureMachine() {
+  const gaps = [];
+  const start = performance.now();
+  let last = start;
+  while (last - start < 3000) {
+    const now = performance.now();
+    if (now - last > 2) gaps.push(now - last);
+    last = now;
+  }
+  return {
+    page: "machine (clock loop)",
+    seconds: round((last - start) / 1000, 3),
+    stalls_over_16_7ms: gaps.filter((g) => g > 1000 / 60).length,
+    [`stalls_over_${LONG_MS}ms`]: gaps.filter((g) => g > LONG_MS).length,
+    stall_max_ms: round(Math.max(0, ...gaps)),
+  };
+}
+
 async function measure(browser, server, drawing, last) {
   const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
   try {
@@ -152,7 +178,7 @@ async function measure(browser, server, drawing, last) {
 const server = await serve();
 const browser = await chromium.launch({
   executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
-  args: ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"],
+  args: ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync", ...(uncapped ? ["--disable-frame-rate-limit"] : [])],
 });
 try {
   const results = [];
@@ -165,12 +191,15 @@ try {
     const floor = await measureFloor(browser);
     results.push(floor);
     console.log(JSON.stringify(floor));
+    const machine = measureMachine();
+    results.push(machine);
+    console.log(JSON.stringify(machine));
   }
   if (runs > 1) {
     for (const name of [...new Set(results.map((r) => r.page))]) {
       const mine = results.filter((r) => r.page === name);
       const summary = { page: name, runs: mine.length };
-      for (const key of ["tti_ms", "fps_mean", "frame_p99_ms", "frame_max_ms", `frames_over_${LONG_MS}ms`, "chromium_cpu_ms_per_frame"]) {
+      for (const key of ["tti_ms", "fps_mean", "frame_p99_ms", "frame_max_ms", `frames_over_${LONG_MS}ms`, "chromium_cpu_ms_per_frame", "stalls_over_16_7ms", `stalls_over_${LONG_MS}ms`, "stall_max_ms"]) {
         const v = mine.map((r) => r[key]).filter((x) => x !== undefined).sort((a, b) => a - b);
         if (v.length) summary[key] = [v[0], v[Math.floor((v.length - 1) / 2)], v.at(-1)];
       }
