@@ -230,6 +230,7 @@ export class RobotView {
     const target = this.controls?.target.clone() ?? new THREE.Vector3(0, 0, 15);
     this.controls?.dispose();
     this.controls = new OrbitControls(this.camera, this.canvas);
+    this.controls.maxPolarAngle = Math.PI / 2; // the camera stays above the floor the base stands on
     this.controls.target.copy(target);
     this.controls.update();
     this.controls.addEventListener("change", () => { this.dirty = true; });
