@@ -67,23 +67,32 @@ test("the page loads with no console errors", async () => {
   await close();
 });
 
-test("the 3D canvas is not blank", async () => {
-  const { page, close } = await open();
-  await page.waitForTimeout(300);
+// Takes a screenshot of the 3D view and decodes it in the page, as window.viewPixels
+// (an ImageData: what is on screen, whichever context drew it).
+async function screenshotView(page) {
   const png = (await page.locator("#view").screenshot()).toString("base64");
-  // Decode the screenshot in the page and count its distinct colours.
-  const colours = await page.evaluate(async (data) => {
+  await page.evaluate(async (data) => {
     const image = new Image();
     image.src = `data:image/png;base64,${data}`;
     await image.decode();
     const canvas = new OffscreenCanvas(image.width, image.height);
     const ctx = canvas.getContext("2d");
     ctx.drawImage(image, 0, 0);
-    const pixels = ctx.getImageData(0, 0, image.width, image.height).data;
+    window.viewPixels = ctx.getImageData(0, 0, image.width, image.height);
+  }, png);
+}
+
+test("the 3D canvas is not blank", async () => {
+  const { page, close } = await open();
+  await page.waitForTimeout(300);
+  await screenshotView(page);
+  // The screenshot's distinct colours.
+  const colours = await page.evaluate(() => {
+    const pixels = window.viewPixels.data;
     const seen = new Set();
     for (let i = 0; i < pixels.length; i += 4) seen.add((pixels[i] << 16) | (pixels[i + 1] << 8) | pixels[i + 2]);
     return seen.size;
-  }, png);
+  });
   assert.ok(colours > 20, `only ${colours} colours in the 3D view`);
   await close();
 });
@@ -91,22 +100,21 @@ test("the 3D canvas is not blank", async () => {
 // How much of the 9×9 square around each CSS pixel in `spots` of the 3D view (a screenshot)
 // is robot: a channel at least 90 away from the background's.
 async function robotShare(page, spots) {
-  const png = (await page.locator("#view").screenshot()).toString("base64");
-  return page.evaluate(async ({ data, spots }) => {
-    const image = new Image();
-    image.src = `data:image/png;base64,${data}`;
-    await image.decode();
-    const canvas = new OffscreenCanvas(image.width, image.height);
-    const ctx = canvas.getContext("2d");
-    ctx.drawImage(image, 0, 0);
+  await screenshotView(page);
+  return page.evaluate((spots) => {
+    const { width, data } = window.viewPixels;
     const bg = [0xf4, 0xf6, 0xfa];
     return spots.map(([x, y]) => {
-      const px = ctx.getImageData(Math.round(x) - 4, Math.round(y) - 4, 9, 9).data;
       let robot = 0;
-      for (let i = 0; i < px.length; i += 4) if (Math.max(...[0, 1, 2].map((c) => Math.abs(px[i + c] - bg[c]))) >= 90) robot++;
+      for (let dy = -4; dy <= 4; dy++) {
+        for (let dx = -4; dx <= 4; dx++) {
+          const i = 4 * ((Math.round(y) + dy) * width + Math.round(x) + dx);
+          if (Math.max(...[0, 1, 2].map((c) => Math.abs(data[i + c] - bg[c]))) >= 90) robot++;
+        }
+      }
       return robot / 81;
     });
-  }, { data: png, spots });
+  }, spots);
 }
 
 // Poses the view's robot at (θ, α) and returns where the camera projects the centres of its
