@@ -642,6 +642,7 @@ impl ControlLoop {
             controller: config.controller.name().to_owned(),
             steps,
             period_s: config.period,
+            config: serde_json::to_value(&config).unwrap_or_default(),
         });
         self.period = config.period;
         self.deadline = Instant::now();

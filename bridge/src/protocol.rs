@@ -565,6 +565,11 @@ pub enum Event {
         steps: u64,
         /// Control period, s.
         period_s: f64,
+        /// The configuration it runs (the core's `ExperimentConfig` JSON, as the bridge
+        /// accepted it), so that every client can simulate the same experiment beside the rig.
+        /// Added within protocol 1: `null` from a bridge that does not send it.
+        #[serde(default)]
+        config: serde_json::Value,
     },
     /// A run ended.
     RunFinished {

@@ -596,36 +596,72 @@ fn open_reader(path: &Path) -> Result<Connection, RunLogError> {
     Ok(conn)
 }
 
+/// A run as `GET /runs/{id}.json` gives it: its summary and the configuration it ran
+/// (the core's `ExperimentConfig` JSON), so that a client that did not start it can simulate it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunDetail {
+    /// What `GET /runs` lists of it.
+    #[serde(flatten)]
+    pub summary: RunSummary,
+    /// The configuration, as the bridge accepted it.
+    pub config: serde_json::Value,
+}
+
 /// Every run, newest first.
 ///
 /// # Errors
 /// [`RunLogError::Sqlite`].
 pub fn list_runs(path: &Path) -> Result<Vec<RunSummary>, RunLogError> {
+    Ok(query_runs(path, None)?
+        .into_iter()
+        .map(|(s, _)| s)
+        .collect())
+}
+
+/// Run `id` with its configuration, or `None` for an unknown run.
+///
+/// # Errors
+/// [`RunLogError::Sqlite`].
+pub fn run_detail(path: &Path, id: i64) -> Result<Option<RunDetail>, RunLogError> {
+    Ok(query_runs(path, Some(id))?
+        .pop()
+        .map(|(summary, config)| RunDetail {
+            summary,
+            // Written by this log from a parsed configuration; unreadable only if edited by hand.
+            config: serde_json::from_str(&config).unwrap_or(serde_json::Value::Null),
+        }))
+}
+
+/// Every run (or run `only`), newest first, with its configuration's JSON text.
+fn query_runs(path: &Path, only: Option<i64>) -> Result<Vec<(RunSummary, String)>, RunLogError> {
     let err = sqlite(path);
     let conn = open_reader(path)?;
     let mut statement = conn
         .prepare(
             "SELECT id, task, controller, rig, period, steps,
                     (SELECT COUNT(*) FROM samples WHERE samples.run = runs.id),
-                    started_at, ended_at, status, mean_error_cm
-             FROM runs ORDER BY id DESC",
+                    started_at, ended_at, status, mean_error_cm, config
+             FROM runs WHERE ?1 IS NULL OR id = ?1 ORDER BY id DESC",
         )
         .map_err(&err)?;
     let rows = statement
-        .query_map([], |r| {
-            Ok(RunSummary {
-                id: r.get(0)?,
-                task: r.get(1)?,
-                controller: r.get(2)?,
-                rig: r.get(3)?,
-                period: r.get(4)?,
-                steps: u64::try_from(r.get::<_, i64>(5)?).unwrap_or(0),
-                samples: u64::try_from(r.get::<_, i64>(6)?).unwrap_or(0),
-                started_at: r.get(7)?,
-                ended_at: r.get(8)?,
-                status: r.get(9)?,
-                mean_error_cm: r.get(10)?,
-            })
+        .query_map([only], |r| {
+            Ok((
+                RunSummary {
+                    id: r.get(0)?,
+                    task: r.get(1)?,
+                    controller: r.get(2)?,
+                    rig: r.get(3)?,
+                    period: r.get(4)?,
+                    steps: u64::try_from(r.get::<_, i64>(5)?).unwrap_or(0),
+                    samples: u64::try_from(r.get::<_, i64>(6)?).unwrap_or(0),
+                    started_at: r.get(7)?,
+                    ended_at: r.get(8)?,
+                    status: r.get(9)?,
+                    mean_error_cm: r.get(10)?,
+                },
+                r.get(11)?,
+            ))
         })
         .map_err(&err)?;
     rows.collect::<Result<Vec<_>, _>>().map_err(err)

@@ -643,7 +643,7 @@ fn router_of(hub: Arc<Hub>, web_dir: Option<&std::path::Path>) -> Router {
     let router = Router::new()
         .route("/ws", get(websocket))
         .route("/runs", get(runs))
-        .route("/runs/{file}", get(run_csv))
+        .route("/runs/{file}", get(run_file))
         .with_state(hub);
     match web_dir {
         Some(dir) => {
@@ -679,12 +679,22 @@ async fn runs(State(hub): State<Arc<Hub>>) -> Response {
     }
 }
 
-async fn run_csv(State(hub): State<Arc<Hub>>, Path(file): Path<String>) -> Response {
+async fn run_file(State(hub): State<Arc<Hub>>, Path(file): Path<String>) -> Response {
+    if let Some(id) = file
+        .strip_suffix(".json")
+        .and_then(|id| id.parse::<i64>().ok())
+    {
+        return run_json(&hub, id).await;
+    }
     let Some(id) = file
         .strip_suffix(".csv")
         .and_then(|id| id.parse::<i64>().ok())
     else {
-        return (StatusCode::NOT_FOUND, "runs are exported as /runs/{id}.csv").into_response();
+        return (
+            StatusCode::NOT_FOUND,
+            "a run is /runs/{id}.json (its summary and configuration) or /runs/{id}.csv (its samples)",
+        )
+            .into_response();
     };
     let db = hub.db.clone();
     match tokio::task::spawn_blocking(move || runlog::export_csv(&db, id)).await {
@@ -699,6 +709,16 @@ async fn run_csv(State(hub): State<Arc<Hub>>, Path(file): Path<String>) -> Respo
             csv,
         )
             .into_response(),
+        Ok(Ok(None)) => (StatusCode::NOT_FOUND, format!("no run {id}")).into_response(),
+        Ok(Err(e)) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
+        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
+    }
+}
+
+async fn run_json(hub: &Hub, id: i64) -> Response {
+    let db = hub.db.clone();
+    match tokio::task::spawn_blocking(move || runlog::run_detail(&db, id)).await {
+        Ok(Ok(Some(detail))) => axum::Json(detail).into_response(),
         Ok(Ok(None)) => (StatusCode::NOT_FOUND, format!("no run {id}")).into_response(),
         Ok(Err(e)) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
         Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),

@@ -8,7 +8,7 @@ mod common;
 use std::time::Duration;
 
 use cdcr_bridge::protocol::{Event, Mode};
-use cdcr_bridge::runlog::{RunSummary, SAMPLE_COLUMNS};
+use cdcr_bridge::runlog::{RunDetail, RunSummary, SAMPLE_COLUMNS};
 use cdcr_core::experiment::{ControllerSpec, ExperimentConfig, no_clock, run};
 use cdcr_core::plant::PlantConfig;
 use cdcr_core::trajectory::Task;
@@ -35,6 +35,8 @@ async fn a_run_on_the_simulated_rig_tracks_as_the_pure_simulation_does() {
     operator.hello().await;
     operator.acquire().await;
     operator.keep_alive(true);
+    let mut viewer = bridge.client().await;
+    viewer.hello().await;
     let run_id = operator
         .expect_ack(json!({"type": "start_experiment", "config": config}))
         .await
@@ -51,6 +53,18 @@ async fn a_run_on_the_simulated_rig_tracks_as_the_pure_simulation_does() {
         })
         .await;
     assert_eq!(started, Some((run_id, 60, 0.05)));
+    // A viewer is told the whole configuration, so that it can simulate the same run.
+    let told = viewer
+        .event(Duration::from_secs(1), |e| match e {
+            Event::RunStarted { run, config, .. } if *run == run_id => Some(config.clone()),
+            _ => None,
+        })
+        .await
+        .expect("the viewer sees the run start");
+    assert_eq!(
+        ExperimentConfig::from_json(&told.to_string()).unwrap(),
+        config
+    );
     let live = operator
         .telemetry_until(Duration::from_secs(2), |t| {
             t.mode == Mode::Experiment && t.reference.is_some()
@@ -113,6 +127,14 @@ async fn a_run_on_the_simulated_rig_tracks_as_the_pure_simulation_does() {
         ("completed", 60, 60)
     );
     assert!((summary.mean_error_cm.unwrap() - bridge_mean).abs() < 1e-12);
+    let (code, body) = bridge.get(&format!("/runs/{run_id}.json")).await;
+    assert_eq!(code, 200);
+    let detail: RunDetail = serde_json::from_str(&body).unwrap();
+    assert_eq!(&detail.summary, summary);
+    assert_eq!(
+        ExperimentConfig::from_json(&detail.config.to_string()).unwrap(),
+        config
+    );
     let (code, csv) = bridge.get(&format!("/runs/{run_id}.csv")).await;
     assert_eq!(code, 200);
     let mut lines = csv.lines();

@@ -309,6 +309,9 @@ function event(m) {
     case "jog_done":
       rig.jogDone = m.target;
       break;
+    case "run_started":
+      predictRun(m.run, m.config);
+      break;
     case "run_finished":
       if (rig.run?.id === m.run) rig.run.status = m.status;
       break;
@@ -333,8 +336,12 @@ function telemetry(t) {
   rig.tip = rig.state.slice(0, 3);
   rig.telemetry = t;
   if (t.run) {
-    // A run someone else started is plotted too, measured only.
-    if (rig.run?.id !== t.run.id) newRun(t.run.id, t.loop.period_s, t.run.steps, null);
+    // A run under way when this page connected: plotted from here, predicted once its
+    // configuration is fetched.
+    if (rig.run?.id !== t.run.id) {
+      newRun(t.run.id, t.loop.period_s, t.run.steps, null);
+      fetchRunConfig(t.run.id);
+    }
     const run = rig.run;
     run.k = t.run.k;
     if (t.run.k < run.steps) {
@@ -361,15 +368,36 @@ function newRun(id, period, steps, config) {
   lastPlot = 0;
 }
 
-// The bridge accepted the run: simulate the same configuration in the browser.
+// The bridge accepted our run: simulate the configuration we sent.
 function startPrediction(runId) {
-  const config = rig.sentConfig;
+  predictRun(runId, rig.sentConfig);
+}
+
+// Simulates run `runId`'s configuration in the browser, once per run, whoever started it: our
+// own from what we sent, another client's from its `run_started` event or, for a run that was
+// under way when this page connected, from `GET /runs/{id}.json`.
+function predictRun(runId, config) {
+  if (!config || predictor?.runId === runId) return;
   const steps = Math.floor(config.duration / config.period);
   if (rig.run?.id !== runId) newRun(runId, config.period, steps, config);
   else rig.run.config = config;
   predictor ??= makePredictor();
   predictor.postMessage({ type: "start", paused: false, runs: [{ controller: "prediction", json: JSON.stringify(config) }] });
   predictor.runId = runId;
+}
+
+// Fetches the configuration of run `id` (under way when this page connected) to predict it.
+async function fetchRunConfig(id) {
+  if (rig.fetchedRun === id) return;
+  rig.fetchedRun = id;
+  try {
+    const response = await fetch(new URL(`/runs/${id}.json`, location.href), { cache: "no-store" });
+    if (!response.ok) return; // an older bridge: the run stays measured-only
+    const { config } = await response.json();
+    if (rig.run?.id === id) predictRun(id, config);
+  } catch {
+    // the bridge went away: the reconnection says so
+  }
 }
 
 function makePredictor() {

@@ -130,6 +130,20 @@ test("a wrong token is refused", { skip }, async () => {
   assert.equal((await rigState()).role, "viewer");
 });
 
+// A second page on the bridge, once its panel is connected.
+async function panelPage() {
+  const other = await context.newPage();
+  await other.goto(bridge.url);
+  await other.waitForFunction(() => window.cdcrRig?.connection === "connected", null, { timeout: 15_000 });
+  return other;
+}
+
+// Waits until `p`'s plot of the run has measured and predicted points.
+const bothPlotted = (p, measured) => p.waitForFunction((measured) => {
+  const points = window.cdcrRig.run?.points;
+  return points && points.measured >= measured && points.predicted > 10;
+}, measured, { timeout: 30_000 });
+
 test("with the token: take control, run on the rig, measured against predicted", { skip }, async () => {
   await page.fill("#rig-token", TOKEN);
   await page.click("#rig-take");
@@ -139,8 +153,10 @@ test("with the token: take control, run on the rig, measured against predicted",
   await page.waitForTimeout(1000);
   assert.equal((await rigState()).role, "operator");
 
+  const viewer = await panelPage(); // watching before the run starts
   await page.click("#rig-run");
   await page.waitForFunction(() => window.cdcrRig.mode === "experiment" && window.cdcrRig.run, null, { timeout: 10_000 });
+  const late = await panelPage(); // joining during the run
   const first = (await rigState()).tip;
   await page.waitForTimeout(1200);
   const later = await rigState();
@@ -148,12 +164,18 @@ test("with the token: take control, run on the rig, measured against predicted",
   const moved = Math.hypot(...later.tip.map((v, i) => v - first[i]));
   assert.ok(moved > 0.2, `the rig's tip moved ${moved} cm in 1.2 s`);
   // The browser's prediction of the same configuration arrives, and the plot has both.
-  await page.waitForFunction(() => {
-    const p = window.cdcrRig.run?.points;
-    return p && p.measured >= 10 && p.predicted > 10;
-  }, null, { timeout: 30_000 });
+  await bothPlotted(page, 10);
   assert.equal(await page.locator("#rig-plot .uplot").count(), 1);
   assert.match(await page.locator("#rig-status").textContent(), /measured − predicted tip: \d+\.\d\d cm/);
+  // Viewers predict the operator's run too: one from its run_started event, one that joined
+  // during the run from GET /runs/{id}.json; their predictions are the operator's.
+  for (const other of [viewer, late]) {
+    await bothPlotted(other, 5);
+    const [mine, theirs] = await Promise.all([page, other].map((p) => p.evaluate(() => ({ id: window.cdcrRig.run.id, error: window.cdcrRig.run.predicted.error }))));
+    assert.equal(theirs.id, mine.id);
+    assert.deepEqual(theirs.error, mine.error);
+    await other.close();
+  }
 });
 
 test("Escape e-stops; Reset clears it", { skip }, async () => {
