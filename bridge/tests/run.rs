@@ -91,10 +91,11 @@ async fn a_run_on_the_simulated_rig_tracks_as_the_pure_simulation_does() {
     // The same experiment in the core's pure simulation. The rig's plant is seeded as the
     // experiment seeds its plant, so the two differ only in the rig's idle ticks before the
     // run (a few, here): the disturbance drifts and the estimated α of the straight robot
-    // wanders meanwhile. Tolerance: 3 standard deviations of the seed-to-seed spread of the
-    // pure simulation's mean error, i.e. no more than noise alone can explain. (After a long
-    // idle, say 1 s, the error doubles: the controller first turns α from wherever the
-    // estimate has it to the circle's start, which a pure run, starting at α = 0, never does.)
+    // wanders meanwhile, though the rig holds its own α near the straight pose, so that idling
+    // does not aim the first bend (cdcr-rig's tests/idle_before_run.rs: after 1 or 3 s of idle,
+    // as close to the pure run as without). Tolerance: 3 standard deviations of the
+    // seed-to-seed spread of the pure simulation's mean error, i.e. no more than noise alone
+    // can explain.
     let same = run(&config, &mut no_clock).unwrap().1.mean_error_cm;
     let means: Vec<f64> = (0..8)
         .map(|seed| run(&circle(seed), &mut no_clock).unwrap().1.mean_error_cm)

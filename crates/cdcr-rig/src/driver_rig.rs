@@ -9,24 +9,19 @@
 //! every IMU reading that arrived is handed to the estimator with the sensor's own sample time
 //! mapped onto the host clock, and the estimator gives the state.
 //!
-//! Near the straight pose the bending plane `α` means nothing (every `α` is the same shape)
-//! and its estimate is noise: a robot that rested a second has drifted a hundredth of a radian
-//! in some direction, and the estimator's `α` follows that. Used as is, it would point the
-//! first bend (eq 29 from that `α`) and the controller's first moves in a random direction.
-//! So below [`straight_theta`] the rig keeps its own `α`: 0 at the start (the simulated
-//! plant's convention), carried on by the commanded `α̇`; above it, the estimator's `α` on the
-//! `2π` branch nearest the held one.
+//! Near the straight pose the rig keeps its own bending plane `α` ([`BendingPlane`]): the
+//! estimate's is noise there, and would aim the first bend in a random direction.
 
 use cdcr_core::estimate::{Ekf, EstimatorConfig, Fusion, SensorModel, StateEstimator};
-use cdcr_core::kinematics::{
-    JointState, RobotGeometry, joint_from_cable_lengths, tip_position, unwrap_angle,
-};
+use cdcr_core::kinematics::{JointState, RobotGeometry, joint_from_cable_lengths, tip_position};
 use cdcr_core::model::STATE_DIM;
 use cdcr_core::plant::PlantConfig;
 
 use crate::error::RigError;
 use crate::imu::{ImuDriver, ImuMounting, ImuReading};
-use crate::rig::{Rig, RigLimits, RigSample, cable_targets_for, check_period};
+use crate::rig::{
+    BendingPlane, Rig, RigLimits, RigSample, cable_targets_for, check_period, straight_theta,
+};
 use crate::servo::{Actuator, ServoReading, Spool};
 
 /// Where a sample interval cannot be read from the sensor's clock, the IMU is assumed to run
@@ -78,14 +73,6 @@ enum Estimator {
     Filter(Box<dyn StateEstimator + Send>),
 }
 
-/// The bend below which the estimated `α` is not used, rad: four standard deviations of the
-/// IMU's orientation error (where the estimators' bending-plane readings are fully faded in),
-/// and at least 1 mrad.
-#[must_use]
-pub fn straight_theta(sensors: &SensorModel) -> f64 {
-    (4.0 * sensors.orientation_noise).max(1e-3)
-}
-
 /// A clock in seconds, shared by whoever times the rig.
 pub type Clock = Box<dyn Fn() -> f64 + Send>;
 
@@ -105,8 +92,7 @@ pub struct DriverRig {
     last_sensor_time: Option<f64>,
     clock_offset: Option<f64>,
     estimate: [f64; STATE_DIM],
-    alpha: f64,
-    straight: f64,
+    plane: BendingPlane,
     imu_samples: u64,
 }
 
@@ -148,7 +134,7 @@ impl DriverRig {
             }
         };
         let straight = tip_position(&config.geometry, JointState::default());
-        let straight_theta = straight_theta(&config.sensors);
+        let plane = BendingPlane::new(straight_theta(&config.sensors));
         Ok(Self {
             kind: kind.into(),
             config,
@@ -164,8 +150,7 @@ impl DriverRig {
             last_sensor_time: None,
             clock_offset: None,
             estimate: [straight.x, straight.y, straight.z, 0.0, 0.0],
-            alpha: 0.0,
-            straight: straight_theta,
+            plane,
             imu_samples: 0,
         })
     }
@@ -262,11 +247,7 @@ impl DriverRig {
                 [tip.x, tip.y, tip.z, joint.theta, joint.alpha]
             }
         };
-        // The bending plane near straight: see the module documentation.
-        if state[3] >= self.straight {
-            self.alpha = unwrap_angle(self.alpha, state[4]);
-        }
-        state[4] = self.alpha;
+        self.plane.apply_to(&mut state);
         self.estimate = state;
     }
 
@@ -330,9 +311,7 @@ impl Rig for DriverRig {
             filter.command([scale * control[0], scale * control[1]]);
         }
         self.send_targets(targets)?;
-        if theta < self.straight {
-            self.alpha += period * scale * control[1];
-        }
+        self.plane.commanded(theta, scale * control[1], period);
         self.poll_all()
     }
 

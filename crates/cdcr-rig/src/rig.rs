@@ -12,7 +12,8 @@
 //! [`Rig::sample`] after the call sees the end of that period.
 
 use cdcr_core::cost::{Bounds, THETA_MARGIN};
-use cdcr_core::kinematics::{JointState, RobotGeometry, cable_length_changes};
+use cdcr_core::estimate::SensorModel;
+use cdcr_core::kinematics::{JointState, RobotGeometry, cable_length_changes, unwrap_angle};
 use cdcr_core::model::STATE_DIM;
 use cdcr_core::plant::{Plant, PlantConfig, SimulatedPlant};
 
@@ -247,12 +248,69 @@ pub fn cable_targets_for(
     )
 }
 
-/// The pure simulation: the core's [`SimulatedPlant`] with its own estimator, no bus.
+/// The bend below which a rig does not use the estimated `α`, rad: four standard deviations of
+/// the IMU's orientation error (where the estimators' bending-plane readings are fully faded
+/// in), and at least 1 mrad.
+#[must_use]
+pub fn straight_theta(sensors: &SensorModel) -> f64 {
+    (4.0 * sensors.orientation_noise).max(1e-3)
+}
+
+/// The bending plane a rig uses. Near the straight pose `α` means nothing (every `α` is the
+/// same shape) and its estimate is noise: a robot that rested a second has drifted a hundredth
+/// of a radian in some direction, and the estimator's `α` follows that. Used as is, it would
+/// point the first bend (eq 29 from that `α`) and the controller's first moves in a random
+/// direction. So below [`straight_theta`] the rig keeps its own `α`: 0 at the start (the
+/// simulated plant's convention), carried on by the commanded `α̇`; above it, the estimate's
+/// `α` on the `2π` branch nearest the held one.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BendingPlane {
+    straight: f64,
+    alpha: f64,
+}
+
+impl BendingPlane {
+    /// Holding `α = 0` below `straight` rad of bend.
+    #[must_use]
+    pub fn new(straight: f64) -> Self {
+        Self {
+            straight,
+            alpha: 0.0,
+        }
+    }
+
+    /// The bend below which `α` is held, rad.
+    #[must_use]
+    pub fn straight(&self) -> f64 {
+        self.straight
+    }
+
+    /// Puts the rig's `α` into `estimate` (`[x, y, z, θ, α]`), following the estimate's own
+    /// above the straight bend.
+    pub fn apply_to(&mut self, estimate: &mut [f64; STATE_DIM]) {
+        if estimate[3] >= self.straight {
+            self.alpha = unwrap_angle(self.alpha, estimate[4]);
+        }
+        estimate[4] = self.alpha;
+    }
+
+    /// One period of `alpha_rate` (rad/s) commanded at bend `theta`: the held `α` moves with it.
+    pub fn commanded(&mut self, theta: f64, alpha_rate: f64, period: f64) {
+        if theta < self.straight {
+            self.alpha += period * alpha_rate;
+        }
+    }
+}
+
+/// The pure simulation: the core's [`SimulatedPlant`] with its own estimator, no bus. Its
+/// bending plane near the straight pose is the rig's own ([`BendingPlane`]), as on the drivers'
+/// rig.
 #[derive(Clone, Debug)]
 pub struct PlantRig {
     plant: SimulatedPlant,
     limits: RigLimits,
     enabled: bool,
+    plane: BendingPlane,
 }
 
 impl PlantRig {
@@ -269,7 +327,15 @@ impl PlantRig {
             plant,
             limits,
             enabled: false,
+            plane: BendingPlane::new(straight_theta(&config.imu.sensor_model())),
         })
+    }
+
+    /// The estimate, with the rig's bending plane.
+    fn estimate(&mut self) -> [f64; STATE_DIM] {
+        let mut estimate = self.plant.measurement();
+        self.plane.apply_to(&mut estimate);
+        estimate
     }
 
     /// The plant.
@@ -328,7 +394,7 @@ impl Rig for PlantRig {
         check_period(period)?;
         self.limits.check_control(control)?;
         self.require_enabled()?;
-        let m = self.plant.measurement();
+        let m = self.estimate();
         if m[3] + period * control[0] > self.limits.theta_max {
             return Err(RigError::OutOfRange {
                 what: "theta",
@@ -336,7 +402,10 @@ impl Rig for PlantRig {
                 reason: "the command would bend past theta_max",
             });
         }
-        self.plant.advance(control, period);
+        let scale = self
+            .plant
+            .advance_from(JointState::new(m[3], m[4]), control, period);
+        self.plane.commanded(m[3], scale * control[1], period);
         Ok(())
     }
 
@@ -368,7 +437,7 @@ impl Rig for PlantRig {
         let encoders = self.plant.encoder_readings();
         Ok(RigSample {
             time: self.plant.time(),
-            estimate: self.plant.measurement(),
+            estimate: self.estimate(),
             truth: Some(self.plant.state()),
             cables: encoders,
             cable_targets: self.plant.servo_targets(),

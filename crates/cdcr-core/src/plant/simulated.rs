@@ -293,6 +293,51 @@ impl SimulatedPlant {
         self.integrate(period, 0.0, |_| targets);
     }
 
+    /// [`Plant::advance`] from the joint state `from` instead of the estimate: what a host
+    /// does that keeps its own reading of part of the state (a rig holding the bending plane
+    /// near the straight pose, where the estimate's `α` is noise). Returns the factor by which
+    /// the increments were scaled down to the servo speed (1 if not; 1 for a period that does
+    /// nothing).
+    pub fn advance_from(&mut self, from: JointState, control: [f64; 2], period: f64) -> f64 {
+        if !(period.is_finite() && period > 0.0) {
+            return 1.0;
+        }
+        let nominal = self.nominal;
+        let base = cable_length_changes(&nominal, from);
+        let path = move |elapsed: f64| {
+            cable_length_changes(
+                &nominal,
+                JointState::new(
+                    from.theta + elapsed * control[0],
+                    from.alpha + elapsed * control[1],
+                ),
+            )
+        };
+        let end = path(period);
+        let fastest = (0..4)
+            .map(|i| (end[i] - base[i]).abs() / period)
+            .fold(0.0, f64::max);
+        let scale = if fastest > self.speed_limit {
+            self.speed_limit / fastest
+        } else {
+            1.0
+        };
+        let start = self.targets;
+        if let Some(filter) = self.estimator.filter() {
+            filter.command([scale * control[0], scale * control[1]]);
+        }
+        self.integrate(period, scale * control[1], |elapsed| {
+            let along = path(elapsed);
+            [
+                start[0] + scale * (along[0] - base[0]),
+                start[1] + scale * (along[1] - base[1]),
+                start[2] + scale * (along[2] - base[2]),
+                start[3] + scale * (along[3] - base[3]),
+            ]
+        });
+        scale
+    }
+
     /// The substeps of one period; `targets_at(τ)` gives the servo targets `τ` seconds in.
     fn integrate(&mut self, period: f64, alpha_rate: f64, targets_at: impl Fn(f64) -> [f64; 4]) {
         let raw = libm::ceil(period / self.config.substep - 1e-9);
@@ -475,44 +520,8 @@ impl Plant for SimulatedPlant {
     /// run on towards stale targets after the command reverses). A non-positive or non-finite
     /// period does nothing.
     fn advance(&mut self, control: [f64; 2], period: f64) {
-        if !(period.is_finite() && period > 0.0) {
-            return;
-        }
         let estimate = self.measurement();
-        let from = JointState::new(estimate[3], estimate[4]);
-        let nominal = self.nominal;
-        let base = cable_length_changes(&nominal, from);
-        let path = move |elapsed: f64| {
-            cable_length_changes(
-                &nominal,
-                JointState::new(
-                    from.theta + elapsed * control[0],
-                    from.alpha + elapsed * control[1],
-                ),
-            )
-        };
-        let end = path(period);
-        let fastest = (0..4)
-            .map(|i| (end[i] - base[i]).abs() / period)
-            .fold(0.0, f64::max);
-        let scale = if fastest > self.speed_limit {
-            self.speed_limit / fastest
-        } else {
-            1.0
-        };
-        let start = self.targets;
-        if let Some(filter) = self.estimator.filter() {
-            filter.command([scale * control[0], scale * control[1]]);
-        }
-        self.integrate(period, scale * control[1], |elapsed| {
-            let along = path(elapsed);
-            [
-                start[0] + scale * (along[0] - base[0]),
-                start[1] + scale * (along[1] - base[1]),
-                start[2] + scale * (along[2] - base[2]),
-                start[3] + scale * (along[3] - base[3]),
-            ]
-        });
+        self.advance_from(JointState::new(estimate[3], estimate[4]), control, period);
     }
 
     fn state(&self) -> [f64; STATE_DIM] {
