@@ -28,6 +28,10 @@ const v = new THREE.Vector3();
 const n = new THREE.Vector3();
 const colour = new THREE.Color();
 const corners = new Int32Array(4); // vertex indices of a tube face
+const triangle = new Int32Array(3); // vertex indices of a mesh's triangle
+const centre = new THREE.Vector3();
+// The segments of a LineSegments geometry grouped by colour, per geometry (the grid is static).
+const segmentsByColour = new WeakMap();
 
 export class CanvasPainter {
   constructor(canvas) {
@@ -41,6 +45,7 @@ export class CanvasPainter {
     this.points = new Float32Array(16384); // screen x, y of every item's points
     this.used = 0; // floats of `points` in use
     this.styles = new Map(); // shaded colour → "rgb(…)"
+    this.solids = new Map(); // colour → "#rrggbb"
   }
 
   setPixelRatio(ratio) {
@@ -77,7 +82,7 @@ export class CanvasPainter {
     for (const object of scene.children) {
       if (!object.visible || !object.userData.under) continue;
       this.collect(object);
-      this.paint(this.items.slice(0, this.count));
+      this.paint(this.items, this.count);
       this.count = 0;
       this.used = 0;
     }
@@ -87,7 +92,7 @@ export class CanvasPainter {
     order.length = this.count;
     for (let i = 0; i < this.count; i++) order[i] = this.items[i];
     order.sort((a, b) => b.depth - a.depth);
-    this.paint(order);
+    this.paint(order, order.length);
   }
 
   // Adds the items of `object` (and of its children) to this frame's list.
@@ -164,6 +169,16 @@ export class CanvasPainter {
     return style;
   }
 
+  // The fill or stroke style of colour `hex` (sRGB 0xrrggbb), unshaded.
+  solid(hex) {
+    let style = this.solids.get(hex);
+    if (!style) {
+      style = `#${hex.toString(16).padStart(6, "0")}`;
+      this.solids.set(hex, style);
+    }
+    return style;
+  }
+
   // A robot (scene.js's Robot): its tube's faces that face the camera, its disks and its cables.
   robot(robot) {
     const { arcPoints, sides, cableColors } = robot.shape;
@@ -213,7 +228,7 @@ export class CanvasPainter {
     const q = robot.cables.geometry.attributes.position.array;
     const perCable = 2 * (arcPoints - 1);
     cableColors.forEach((hex, i) => {
-      const style = `#${colour.setHex(hex).getHexString()}`;
+      const style = this.solid(hex);
       for (let s = 0; s < arcPoints - 1; s += CHUNK) {
         const it = this.item("line", style, alpha, 1.5 * ratio, null);
         const end = Math.min(s + CHUNK, arcPoints - 1);
@@ -234,7 +249,7 @@ export class CanvasPainter {
     if (to - from < 2) return;
     mvp.multiplyMatrices(viewProjection, line.matrixWorld);
     const material = line.material;
-    const style = `#${material.color.getHexString()}`;
+    const style = this.solid(material.color.getHex());
     const alpha = material.transparent ? material.opacity : 1;
     const dash = material.isLineDashedMaterial ? [6 * this.pixelRatio, 4 * this.pixelRatio] : null;
     const width = (dash ? 1.5 : 2) * this.pixelRatio;
@@ -251,15 +266,20 @@ export class CanvasPainter {
   segments(lines) {
     mvp.multiplyMatrices(viewProjection, lines.matrixWorld);
     const a = lines.geometry.attributes.position.array;
-    const c = lines.geometry.attributes.color?.array;
-    const byColour = new Map();
-    for (let s = 0; s + 1 < a.length / 3; s += 2) {
-      const hex = c ? colour.setRGB(c[3 * s], c[3 * s + 1], c[3 * s + 2]).getHex() : lines.material.color.getHex();
-      if (!byColour.has(hex)) byColour.set(hex, []);
-      byColour.get(hex).push(s);
+    let byColour = segmentsByColour.get(lines.geometry);
+    if (!byColour) {
+      const c = lines.geometry.attributes.color?.array;
+      byColour = new Map();
+      for (let s = 0; s + 1 < a.length / 3; s += 2) {
+        const hex = c ? colour.setRGB(c[3 * s], c[3 * s + 1], c[3 * s + 2]).getHex() : lines.material.color.getHex();
+        if (!byColour.has(hex)) byColour.set(hex, []);
+        byColour.get(hex).push(s);
+      }
+      for (const [hex, starts] of byColour) byColour.set(hex, { style: `#${colour.setHex(hex).getHexString()}`, starts });
+      segmentsByColour.set(lines.geometry, byColour);
     }
-    for (const [hex, starts] of byColour) {
-      const it = this.item("segments", `#${colour.setHex(hex).getHexString()}`, 1, this.pixelRatio, null);
+    for (const { style, starts } of byColour.values()) {
+      const it = this.item("segments", style, 1, this.pixelRatio, null);
       for (const s of starts) {
         this.point(it, a[3 * s], a[3 * s + 1], a[3 * s + 2]);
         this.point(it, a[3 * s + 3], a[3 * s + 4], a[3 * s + 5]);
@@ -280,31 +300,32 @@ export class CanvasPainter {
     const alpha = mesh.material.transparent ? mesh.material.opacity : 1;
     const index = geometry.index?.array;
     const triangles = (index ? index.length : p.count) / 3;
-    const world = new THREE.Vector3();
     for (let t = 0; t < triangles; t++) {
-      const ids = [0, 1, 2].map((c) => (index ? index[3 * t + c] : 3 * t + c));
+      for (let c = 0; c < 3; c++) triangle[c] = index ? index[3 * t + c] : 3 * t + c;
       n.set(0, 0, 0);
-      world.set(0, 0, 0);
-      for (const i of ids) {
+      centre.set(0, 0, 0);
+      for (const i of triangle) {
         n.x += nrm.getX(i); n.y += nrm.getY(i); n.z += nrm.getZ(i);
-        world.x += p.getX(i); world.y += p.getY(i); world.z += p.getZ(i);
+        centre.x += p.getX(i); centre.y += p.getY(i); centre.z += p.getZ(i);
       }
       n.applyMatrix3(normalMatrix).normalize();
-      world.multiplyScalar(1 / 3).applyMatrix4(mesh.matrixWorld);
-      if (n.dot(v.copy(eye).sub(world)) <= 0) continue;
+      centre.multiplyScalar(1 / 3).applyMatrix4(mesh.matrixWorld);
+      if (n.dot(v.copy(eye).sub(centre)) <= 0) continue;
       const it = this.item("fill", this.shade(hex, n.x, n.y, n.z), alpha, 0, null);
-      for (const i of ids) this.point(it, p.getX(i), p.getY(i), p.getZ(i));
+      for (const i of triangle) this.point(it, p.getX(i), p.getY(i), p.getZ(i));
       this.keep(it);
     }
   }
 
   // ---- painting --------------------------------------------------------------------------
 
-  paint(items) {
+  // Paints the first `count` of `items`.
+  paint(items, count) {
     const { ctx, points } = this;
     let alpha = 1;
     ctx.globalAlpha = 1;
-    for (const it of items) {
+    for (let k = 0; k < count; k++) {
+      const it = items[k];
       if (it.alpha !== alpha) ctx.globalAlpha = alpha = it.alpha;
       const s = it.start;
       ctx.beginPath();
