@@ -670,58 +670,59 @@ async fn websocket(
         .on_upgrade(move |socket| connection(hub, socket, query.token))
 }
 
-async fn runs(State(hub): State<Arc<Hub>>) -> Response {
+/// Runs `read` on the run log off the async threads; a failure is a 500 response.
+async fn read_log<T: Send + 'static>(
+    hub: &Hub,
+    read: impl FnOnce(&std::path::Path) -> Result<T, runlog::RunLogError> + Send + 'static,
+) -> Result<T, Response> {
     let db = hub.db.clone();
-    match tokio::task::spawn_blocking(move || runlog::list_runs(&db)).await {
-        Ok(Ok(runs)) => axum::Json(runs).into_response(),
-        Ok(Err(e)) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
-        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
+    let internal = |e: String| (StatusCode::INTERNAL_SERVER_ERROR, e).into_response();
+    match tokio::task::spawn_blocking(move || read(&db)).await {
+        Ok(Ok(value)) => Ok(value),
+        Ok(Err(e)) => Err(internal(e.to_string())),
+        Err(e) => Err(internal(e.to_string())),
     }
 }
 
-async fn run_file(State(hub): State<Arc<Hub>>, Path(file): Path<String>) -> Response {
-    if let Some(id) = file
-        .strip_suffix(".json")
-        .and_then(|id| id.parse::<i64>().ok())
-    {
-        return run_json(&hub, id).await;
+async fn runs(State(hub): State<Arc<Hub>>) -> Response {
+    match read_log(&hub, runlog::list_runs).await {
+        Ok(runs) => axum::Json(runs).into_response(),
+        Err(response) => response,
     }
-    let Some(id) = file
-        .strip_suffix(".csv")
-        .and_then(|id| id.parse::<i64>().ok())
-    else {
-        return (
+}
+
+/// `/runs/{id}.json` (the run and its configuration) and `/runs/{id}.csv` (its samples).
+async fn run_file(State(hub): State<Arc<Hub>>, Path(file): Path<String>) -> Response {
+    let no_run = |id: i64| (StatusCode::NOT_FOUND, format!("no run {id}")).into_response();
+    let parsed = file
+        .rsplit_once('.')
+        .and_then(|(id, kind)| Some((id.parse::<i64>().ok()?, kind)));
+    match parsed {
+        Some((id, "json")) => match read_log(&hub, move |db| runlog::run_detail(db, id)).await {
+            Ok(Some(detail)) => axum::Json(detail).into_response(),
+            Ok(None) => no_run(id),
+            Err(response) => response,
+        },
+        Some((id, "csv")) => match read_log(&hub, move |db| runlog::export_csv(db, id)).await {
+            Ok(Some(csv)) => (
+                [
+                    (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_owned()),
+                    (
+                        header::CONTENT_DISPOSITION,
+                        format!("attachment; filename=\"cdcr-run-{id}.csv\""),
+                    ),
+                ],
+                csv,
+            )
+                .into_response(),
+            Ok(None) => no_run(id),
+            Err(response) => response,
+        },
+        _ => (
             StatusCode::NOT_FOUND,
             "a run is /runs/{id}.json (its summary and configuration) or /runs/{id}.csv (its samples)",
         )
-            .into_response();
-    };
-    let db = hub.db.clone();
-    match tokio::task::spawn_blocking(move || runlog::export_csv(&db, id)).await {
-        Ok(Ok(Some(csv))) => (
-            [
-                (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_owned()),
-                (
-                    header::CONTENT_DISPOSITION,
-                    format!("attachment; filename=\"cdcr-run-{id}.csv\""),
-                ),
-            ],
-            csv,
-        )
             .into_response(),
-        Ok(Ok(None)) => (StatusCode::NOT_FOUND, format!("no run {id}")).into_response(),
-        Ok(Err(e)) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
-        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
-    }
-}
-
-async fn run_json(hub: &Hub, id: i64) -> Response {
-    let db = hub.db.clone();
-    match tokio::task::spawn_blocking(move || runlog::run_detail(&db, id)).await {
-        Ok(Ok(Some(detail))) => axum::Json(detail).into_response(),
-        Ok(Ok(None)) => (StatusCode::NOT_FOUND, format!("no run {id}")).into_response(),
-        Ok(Err(e)) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
-        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
     }
 }
 
