@@ -369,6 +369,15 @@ x_cm,y_cm,z_cm,theta_rad,alpha_rad,est_x_cm,est_y_cm,est_z_cm,est_theta_rad,est_
 theta_dot_rad_s,alpha_dot_rad_s,dl1_cm,dl2_cm,dl3_cm,dl4_cm,error_cm,cost,slack,iterations";
 
 impl RunLog {
+    /// An empty log for a run of `config` with room for `steps` records.
+    #[must_use]
+    pub fn for_run(config: &ExperimentConfig, steps: usize) -> Self {
+        Self {
+            period: config.period,
+            records: Vec::with_capacity(steps),
+        }
+    }
+
     /// The log as CSV, one row per step, numbers in Rust's shortest round-trip form. With
     /// `timing`, a last column `solver_time_us` (which differs between runs).
     #[must_use]
@@ -552,12 +561,136 @@ impl Metrics {
     }
 }
 
-/// An experiment being run step by step (the browser and the bridge drive it one period at a
-/// time; [`run`] drives it to the end).
-pub struct Experiment {
-    config: ExperimentConfig,
+/// The controller side of one control step, shared by every loop that runs an experiment (the
+/// core's [`Experiment`] on the simulated plant, the rig crate's loop on a real or simulated
+/// rig, the bridge, which plans on a thread of its own): the sampled reference and the
+/// controller, turning the estimate at step `k` into a [`Plan`].
+pub struct Planner {
     reference: ReferenceTrajectory,
     controller: Box<dyn TrackingController>,
+    period: f64,
+}
+
+impl core::fmt::Debug for Planner {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Planner")
+            .field("steps", &self.reference.steps())
+            .field("period", &self.period)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Planner {
+    /// Validates `config` and builds its reference and controller
+    /// ([`ExperimentConfig::reference_and_controller`]).
+    ///
+    /// # Errors
+    /// The first invalid parameter.
+    pub fn new(config: &ExperimentConfig) -> Result<Self, CoreError> {
+        let (reference, controller) = config.reference_and_controller()?;
+        Ok(Self {
+            reference,
+            controller,
+            period: config.period,
+        })
+    }
+
+    /// The sampled reference.
+    #[must_use]
+    pub fn reference(&self) -> &ReferenceTrajectory {
+        &self.reference
+    }
+
+    /// Steps in the whole run.
+    #[must_use]
+    pub fn steps(&self) -> usize {
+        self.reference.steps()
+    }
+
+    /// The control for step `k` from `estimate` (`[x, y, z, θ, α]`), the controller timed by
+    /// `clock` (s), with `observer` watching the step's swarm if given.
+    ///
+    /// # Errors
+    /// The controller's error.
+    pub fn plan(
+        &mut self,
+        k: usize,
+        estimate: &[f64; STATE_DIM],
+        clock: &mut dyn FnMut() -> f64,
+        observer: Option<&mut dyn SwarmObserver>,
+    ) -> Result<Plan, CoreError> {
+        let window = self.reference.window(k);
+        let started = clock();
+        let step = match observer {
+            Some(observer) => self.controller.step_observed(estimate, &window, observer)?,
+            None => self.controller.step(estimate, &window)?,
+        };
+        let solver_time = (clock() - started).max(0.0);
+        #[allow(clippy::cast_precision_loss)]
+        let time = k as f64 * self.period;
+        Ok(Plan {
+            k,
+            time,
+            reference: window.at(0).state,
+            estimate: *estimate,
+            control: step.control,
+            cost: step.solution.cost,
+            slack: step.solution.slack,
+            iterations: step.solution.iterations,
+            solver_time,
+        })
+    }
+}
+
+/// One planned control step: what the controller decided at step `k`, before it is applied.
+/// Plain data, so it can cross threads.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Plan {
+    /// The step.
+    pub k: usize,
+    /// Time `t_k = k·T`, s.
+    pub time: f64,
+    /// Reference state `s_d(k)`.
+    pub reference: [f64; STATE_DIM],
+    /// The estimate the controller was given.
+    pub estimate: [f64; STATE_DIM],
+    /// The control `h(k) = [θ̇, α̇]`, rad/s.
+    pub control: [f64; 2],
+    /// The optimiser's cost at its solution.
+    pub cost: f64,
+    /// The slack `ε` of the state bounds at the solution.
+    pub slack: f64,
+    /// Optimiser iterations.
+    pub iterations: u32,
+    /// Wall time of the controller step, s.
+    pub solver_time: f64,
+}
+
+impl Plan {
+    /// The step's record once applied, with the state `s(k)` it was planned at (the true one
+    /// where known, else the estimate) and the cable length changes then, cm.
+    #[must_use]
+    pub fn record(&self, state: [f64; STATE_DIM], cables: [f64; 4]) -> StepRecord {
+        StepRecord {
+            time: self.time,
+            reference: self.reference,
+            state,
+            estimate: self.estimate,
+            control: self.control,
+            cables,
+            cost: self.cost,
+            slack: self.slack,
+            iterations: self.iterations,
+            solver_time: self.solver_time,
+        }
+    }
+}
+
+/// An experiment being run step by step on the simulated plant (the browser drives it one
+/// period at a time; [`run`] drives it to the end).
+pub struct Experiment {
+    config: ExperimentConfig,
+    planner: Planner,
     plant: SimulatedPlant,
     log: RunLog,
 }
@@ -577,16 +710,12 @@ impl Experiment {
     /// # Errors
     /// The first invalid parameter.
     pub fn new(config: ExperimentConfig) -> Result<Self, CoreError> {
-        let (reference, controller) = config.reference_and_controller()?;
+        let planner = Planner::new(&config)?;
         let plant = SimulatedPlant::new(&config.plant, config.geometry, config.plant_seed())?;
-        let log = RunLog {
-            period: config.period,
-            records: Vec::with_capacity(reference.steps()),
-        };
+        let log = RunLog::for_run(&config, planner.steps());
         Ok(Self {
             config,
-            reference,
-            controller,
+            planner,
             plant,
             log,
         })
@@ -601,7 +730,7 @@ impl Experiment {
     /// The sampled reference.
     #[must_use]
     pub fn reference(&self) -> &ReferenceTrajectory {
-        &self.reference
+        self.planner.reference()
     }
 
     /// Steps taken so far.
@@ -613,7 +742,7 @@ impl Experiment {
     /// Steps in the whole run.
     #[must_use]
     pub fn steps_total(&self) -> usize {
-        self.reference.steps()
+        self.planner.steps()
     }
 
     /// Whether every step has been taken.
@@ -661,6 +790,8 @@ impl Experiment {
         self.step_with(clock, Some(observer))
     }
 
+    /// The shared step ([`Planner::plan`], then [`Plan::record`]) with the plant in the rig's
+    /// place.
     fn step_with(
         &mut self,
         clock: &mut dyn FnMut() -> f64,
@@ -670,33 +801,13 @@ impl Experiment {
         if k >= self.steps_total() {
             return Ok(None);
         }
-        let estimate = self.plant.measurement();
         let state = self.plant.state();
         let cables = self.plant.cable_lengths();
-        let window = self.reference.window(k);
-        let started = clock();
-        let step = match observer {
-            Some(observer) => self
-                .controller
-                .step_observed(&estimate, &window, observer)?,
-            None => self.controller.step(&estimate, &window)?,
-        };
-        let solver_time = (clock() - started).max(0.0);
-        self.plant.advance(step.control, self.config.period);
-        #[allow(clippy::cast_precision_loss)]
-        let time = k as f64 * self.config.period;
-        self.log.records.push(StepRecord {
-            time,
-            reference: window.at(0).state,
-            state,
-            estimate,
-            control: step.control,
-            cables,
-            cost: step.solution.cost,
-            slack: step.solution.slack,
-            iterations: step.solution.iterations,
-            solver_time,
-        });
+        let plan = self
+            .planner
+            .plan(k, &self.plant.measurement(), clock, observer)?;
+        self.plant.advance(plan.control, self.config.period);
+        self.log.records.push(plan.record(state, cables));
         Ok(self.log.records.last())
     }
 

@@ -113,6 +113,18 @@ pub enum RigError {
     /// An invalid configuration.
     #[error("invalid rig configuration: {0}")]
     Config(String),
+    /// An operation that did not run to its end because a stop (or a newer request of the same
+    /// kind) took its place.
+    #[error("{device}: {reason}")]
+    Preempted {
+        /// The device.
+        device: String,
+        /// What took its place.
+        reason: &'static str,
+    },
+    /// A long operation (enable) given up because a stop was asked for.
+    #[error("interrupted: a stop was asked for")]
+    Interrupted,
 }
 
 /// Why a received frame was not understood: such frames are counted and dropped by the drivers.

@@ -10,6 +10,15 @@
 //! period. A real rig moves on its own while the caller waits out the period; a lockstep
 //! simulation (`PlantRig`) advances by the period inside the call. Either way a
 //! [`Rig::sample`] after the call sees the end of that period.
+//!
+//! Faults: a rig watches its devices all the time (replies, heartbeats, emergencies, alarms,
+//! the IMU's output, the bus). A device fault stops every drive at once, whatever the rig was
+//! doing ([`Rig::fault_stop`], which a rig through drivers starts by itself), and is reported
+//! as a [`RigEvent::Fault`]; every stop ends with a [`RigEvent::Stopped`] naming what each
+//! drive confirmed. Between control ticks the caller calls [`Rig::service`], so faults are seen
+//! and stops escalated even while nothing else happens. No call blocks for long: each is
+//! bounded by the rig's I/O budget, and a stop still unconfirmed at the end of a call goes on
+//! in the next.
 
 use cdcr_core::cost::{Bounds, THETA_MARGIN};
 use cdcr_core::estimate::SensorModel;
@@ -17,12 +26,151 @@ use cdcr_core::kinematics::{JointState, RobotGeometry, cable_length_changes, unw
 use cdcr_core::model::STATE_DIM;
 use cdcr_core::plant::{Plant, PlantConfig, SimulatedPlant};
 
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
 use crate::error::RigError;
 use crate::imu::ImuReading;
-use crate::servo::ServoReading;
+use crate::servo::{ServoReading, StopLevel};
+
+/// What kind of failure a device fault is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// No reply, no heartbeat, or no IMU output within the device's limit.
+    Silent,
+    /// A servo's alarm word.
+    Alarm,
+    /// A CiA 402 emergency message or a drive in FAULT.
+    Emergency,
+    /// The device rebooted, or left the state the rig put it in by itself.
+    State,
+    /// The CAN transport (bus-off, closed).
+    Bus,
+    /// The IMU reported an error.
+    Imu,
+}
+
+impl FaultKind {
+    /// The kind of fault a device error is.
+    #[must_use]
+    pub fn of(error: &RigError) -> Self {
+        match error {
+            RigError::Timeout { .. } | RigError::StaleImu { .. } => Self::Silent,
+            RigError::Alarm { .. } => Self::Alarm,
+            RigError::Emergency { .. } => Self::Emergency,
+            RigError::Bus(_) => Self::Bus,
+            _ => Self::State,
+        }
+    }
+}
+
+/// A device failure the rig detected.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DeviceFault {
+    /// The device, e.g. `CiA 402 node 2`, `SCA 0x01`, `MTi`, `bus`.
+    pub device: String,
+    /// What kind of failure.
+    pub kind: FaultKind,
+    /// What happened, with the numbers.
+    pub detail: String,
+    /// Rig time of the detection, s.
+    pub at: f64,
+}
+
+/// Why a rig stopped its drives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopCause {
+    /// An emergency stop ([`Rig::estop`]): every drive disabled.
+    Estop,
+    /// A device fault ([`Rig::fault_stop`]): every drive quick-stopped.
+    Fault,
+}
+
+/// What one drive did in a stop.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DriveStopReport {
+    /// The drive.
+    pub device: String,
+    /// The stops sent to it, in order: a stop not confirmed in time is followed by the next
+    /// stronger one.
+    pub sent: Vec<StopLevel>,
+    /// The stop it confirmed, if it did.
+    pub confirmed: Option<StopLevel>,
+    /// From the start of the stop to the confirmation, ms.
+    pub confirmed_after_ms: Option<f64>,
+}
+
+/// How a stop of every drive went.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StopReport {
+    /// Why.
+    pub cause: StopCause,
+    /// Rig time the stop started, s.
+    pub started_at: f64,
+    /// Each drive.
+    pub drives: Vec<DriveStopReport>,
+    /// Whether every drive confirmed a stop.
+    pub confirmed: bool,
+    /// Whether the stop is over: every drive confirmed, or was sent the strongest stop it
+    /// has and did not confirm.
+    pub done: bool,
+}
+
+impl StopReport {
+    /// The drives that did not confirm, by name.
+    #[must_use]
+    pub fn unconfirmed(&self) -> Vec<&str> {
+        self.drives
+            .iter()
+            .filter(|d| d.confirmed.is_none())
+            .map(|d| d.device.as_str())
+            .collect()
+    }
+}
+
+/// Something a rig reports.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RigEvent {
+    /// A device failed. A rig through drivers has already begun to stop every drive.
+    Fault(DeviceFault),
+    /// A stop of every drive is over.
+    Stopped(StopReport),
+}
+
+/// One device's health.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DeviceHealth {
+    /// The device.
+    pub device: String,
+    /// No fault since the last enable.
+    pub ok: bool,
+    /// The fault, if any.
+    pub fault: Option<String>,
+    /// Time since the device was last heard, s.
+    pub silent_s: Option<f64>,
+}
+
+/// The rig's health at a sample: each device, the faults since the last enable, the latest
+/// stop and the traffic nobody claimed.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RigHealth {
+    /// The four servos, then the IMU.
+    pub devices: Vec<DeviceHealth>,
+    /// The faults since the last enable, in order.
+    pub faults: Vec<DeviceFault>,
+    /// The latest stop of every drive.
+    pub stop: Option<StopReport>,
+    /// Frames on the rig's buses that belong to no device, in all.
+    pub foreign_frames: u64,
+    /// Frames of the rig's devices that did not decode, in all.
+    pub malformed_frames: u64,
+}
 
 /// What the rig reports at a control instant.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct RigSample {
     /// Rig time since it was made, s.
     pub time: f64,
@@ -43,6 +191,8 @@ pub struct RigSample {
     /// Whether the IMU reading is older than the driver's limit (the estimate then rests on
     /// the encoders alone).
     pub imu_stale: bool,
+    /// Each device's health, the faults, the latest stop.
+    pub health: RigHealth,
 }
 
 /// Limits the hardware write path enforces, whoever sends the command.
@@ -168,6 +318,39 @@ pub trait Rig: Send {
     /// The geometry the rig's estimator and cable mapping assume.
     fn geometry(&self) -> RobotGeometry;
 
+    /// What a user of this rig should know: what its devices lack (optional objects, a
+    /// heartbeat consumer), what enable had to retry, what its protocol cannot do.
+    fn notes(&self) -> Vec<String> {
+        Vec::new()
+    }
+
+    /// A flag that, once set, makes the long calls ([`enable`](Self::enable)) give up early
+    /// with [`RigError::Interrupted`] and the others return at once, so that a stop asked for
+    /// meanwhile is executed without waiting for them.
+    fn set_interrupt(&mut self, flag: Arc<AtomicBool>) {
+        let _ = flag;
+    }
+
+    /// How long one call may wait on the devices at most (a fraction of the control period).
+    fn set_io_budget(&mut self, budget: Duration) {
+        let _ = budget;
+    }
+
+    /// Between calls: takes in what the devices sent, sends what is due (heartbeats), and
+    /// advances a stop in progress. Call it often (every few milliseconds) while nothing else
+    /// runs.
+    ///
+    /// # Errors
+    /// None so far; a rig may report a transport it cannot use any more.
+    fn service(&mut self) -> Result<(), RigError> {
+        Ok(())
+    }
+
+    /// The next event (faults, finished stops).
+    fn poll_event(&mut self) -> Option<RigEvent> {
+        None
+    }
+
     /// Brings every device up (enabled, holding position); clears a previous stop.
     ///
     /// # Errors
@@ -207,11 +390,24 @@ pub trait Rig: Send {
     fn stop(&mut self) -> Result<(), RigError>;
 
     /// Emergency stop: every actuator disabled at once, best effort on all of them even if
-    /// one fails; the rig refuses motion until [`enable`](Self::enable).
+    /// one fails, a drive that does not confirm sent the next stronger stop; the rig refuses
+    /// motion until [`enable`](Self::enable). Returns once the stop is sent (and, within the
+    /// I/O budget, confirmed); the rest goes on in later calls and ends with a
+    /// [`RigEvent::Stopped`].
     ///
     /// # Errors
     /// The first actuator that could not be reached (the others were still disabled).
     fn estop(&mut self) -> Result<(), RigError>;
+
+    /// The stop after a device fault: every actuator stopped at once (quick stop where the
+    /// protocol has one), escalated as [`estop`](Self::estop) is; the rig refuses motion until
+    /// [`enable`](Self::enable).
+    ///
+    /// # Errors
+    /// As [`estop`](Self::estop).
+    fn fault_stop(&mut self) -> Result<(), RigError> {
+        self.estop()
+    }
 }
 
 /// Cable targets for one period of `control` from the joint state `from`, by eq 29 integrated
@@ -451,6 +647,7 @@ impl Rig for PlantRig {
             imu: None,
             imu_age: None,
             imu_stale: false,
+            health: RigHealth::default(),
         })
     }
 

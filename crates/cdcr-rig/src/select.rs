@@ -16,15 +16,14 @@ use cdcr_core::plant::PlantConfig;
 
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::socketcand::{SocketcandClient, parse_target};
-use crate::bus::{CanBus, IdFilter, SharedBus, VirtualBus};
-use crate::driver_rig::{Clock, DriverRig, DriverRigConfig};
+use crate::bus::{CanBus, VirtualBus};
+use crate::driver_rig::{Clock, DriverRig, DriverRigConfig, HostHeartbeat, Pacing, RigBuses};
 use crate::error::RigError;
-use crate::imu::ImuDriver;
-use crate::imu::mti::{MtiConfig, MtiImu};
-use crate::rig::{PlantRig, Rig, RigLimits, RigSample};
-use crate::servo::cia402::{Cia402Config, Cia402Servo};
-use crate::servo::sca::{ScaConfig, ScaServo};
-use crate::servo::{Actuator, Spool};
+use crate::imu::mti::{MtiConfig, MtiReceiver};
+use crate::rig::{PlantRig, Rig, RigEvent, RigLimits, RigSample};
+use crate::servo::cia402::{Cia402Config, Cia402Drive};
+use crate::servo::sca::{ScaConfig, ScaDrive};
+use crate::servo::{ServoDriver, Spool};
 use crate::sim::cia402_drive::SimCia402Drive;
 use crate::sim::mti::SimMti;
 use crate::sim::rig::{SimRig, SimRigRunner};
@@ -82,7 +81,7 @@ impl Default for RigConfig {
             plant: "lab".into(),
             seed: 1,
             connect_timeout_ms: 2000,
-            socketcand_extra_timeout_ms: 100,
+            socketcand_extra_timeout_ms: 30,
         }
     }
 }
@@ -99,6 +98,7 @@ impl RigConfig {
         c.cia402.state_timeout_ms += extra;
         c.cia402.heartbeat_timeout_ms += extra;
         c.imu.staleness_limit_ms += extra;
+        c.imu.silence_limit_ms += extra;
         c
     }
 
@@ -122,69 +122,44 @@ impl RigConfig {
     /// [`RigError::Config`] for an unknown preset.
     pub fn driver_config(&self) -> Result<DriverRigConfig, RigError> {
         let plant = self.plant_config()?;
+        let (host_heartbeat, notes) = match self.servo {
+            ServoProtocol::Sca => (
+                None,
+                vec![
+                    "SCA: the protocol has no communication watchdog in the actuator: if the \
+                     robot PC dies or freezes, the actuators hold their last target until \
+                     power is cut (docs/rig.md)"
+                        .to_owned(),
+                ],
+            ),
+            ServoProtocol::Cia402 => (
+                (self.cia402.host_heartbeat_ms > 0).then_some(HostHeartbeat {
+                    node: self.cia402.host_node_id,
+                    period_ms: self.cia402.host_heartbeat_ms,
+                }),
+                Vec::new(),
+            ),
+        };
         Ok(DriverRigConfig {
             spools: self.spools,
+            host_heartbeat,
+            notes,
             ..DriverRigConfig::for_plant(&plant, RobotGeometry::default())
         })
     }
 
-    /// The frames servo `i`'s driver listens to.
-    fn servo_filters(&self, i: usize) -> Vec<IdFilter> {
-        let id = u32::from(self.servo_ids[i]);
-        match self.servo {
-            ServoProtocol::Sca => vec![IdFilter::exact(id)],
-            ServoProtocol::Cia402 => vec![
-                IdFilter::exact(0x580 + id),
-                IdFilter::exact(0x700 + id),
-                IdFilter::exact(0x080 + id),
-            ],
-        }
-    }
-
-    /// The frames the IMU's driver listens to.
-    fn imu_filters(&self) -> Vec<IdFilter> {
-        let ids = &self.imu.ids;
-        [
-            ids.error,
-            ids.sample_time,
-            ids.group_counter,
-            ids.status_word,
-            ids.quaternion,
-            ids.euler_angles,
-            ids.rate_of_turn,
-            ids.acceleration,
-            ids.free_acceleration,
-        ]
-        .into_iter()
-        .map(|id| IdFilter {
-            id,
-            mask: if self.imu.extended_ids {
-                0x1FFF_FFFF
-            } else {
-                0x7FF
-            },
-            extended: self.imu.extended_ids,
-        })
-        .collect()
-    }
-
-    fn servo<B: CanBus + 'static>(&self, i: usize, bus: B) -> Result<Box<dyn Actuator>, RigError> {
+    /// Servo `i`'s sans-IO driver.
+    fn servo_driver(&self, i: usize) -> Result<Box<dyn ServoDriver>, RigError> {
         let id = self.servo_ids[i];
         Ok(match self.servo {
-            ServoProtocol::Sca => Box::new(ScaServo::new(
-                bus,
-                ScaConfig {
-                    id: u32::from(id),
-                    ..self.sca.clone()
-                },
-            )?),
-            ServoProtocol::Cia402 => Box::new(Cia402Servo::new(
-                bus,
-                Cia402Config {
-                    node_id: id,
-                    ..self.cia402.clone()
-                },
-            )?),
+            ServoProtocol::Sca => Box::new(ScaDrive::new(ScaConfig {
+                id: u32::from(id),
+                ..self.sca.clone()
+            })?),
+            ServoProtocol::Cia402 => Box::new(Cia402Drive::new(Cia402Config {
+                node_id: id,
+                ..self.cia402.clone()
+            })?),
         })
     }
 
@@ -315,31 +290,39 @@ pub fn simulated_devices(
     Ok(sim)
 }
 
-/// The drivers of `config` on a servo bus and an IMU bus (the same bus if `imu` is `None`).
+/// The drivers of `config` on a servo bus and an IMU bus (the same bus if `imu_bus` is
+/// `None`), timed by `clock`.
 ///
 /// # Errors
 /// [`RigError::Config`] for an invalid configuration.
-pub fn driver_rig<B: CanBus + 'static>(
+pub fn driver_rig(
     kind: impl Into<String>,
     config: &RigConfig,
-    servo_bus: B,
-    imu_bus: Option<B>,
+    servo_bus: Box<dyn CanBus>,
+    imu_bus: Option<Box<dyn CanBus>>,
     clock: Clock,
+    pacing: Pacing,
 ) -> Result<DriverRig, RigError> {
     config.validate()?;
-    let shared = SharedBus::new(servo_bus);
-    let mut servos = Vec::with_capacity(4);
-    for i in 0..4 {
-        servos.push(config.servo(i, shared.endpoint(config.servo_filters(i)))?);
-    }
-    let imu: Box<dyn ImuDriver> = match imu_bus {
-        Some(bus) => Box::new(MtiImu::new(bus, config.imu.clone())?),
-        None => Box::new(MtiImu::new(
-            shared.endpoint(config.imu_filters()),
-            config.imu.clone(),
-        )?),
-    };
-    DriverRig::new(kind, servos, imu, config.driver_config()?, clock)
+    let servos = (0..4)
+        .map(|i| config.servo_driver(i))
+        .collect::<Result<Vec<_>, _>>()?;
+    let imu = MtiReceiver::new(
+        config.imu.clone(),
+        Duration::from_secs_f64(clock().max(0.0)),
+    )?;
+    DriverRig::new(
+        kind,
+        RigBuses {
+            servo: servo_bus,
+            imu: imu_bus,
+        },
+        servos,
+        imu,
+        config.driver_config()?,
+        clock,
+        pacing,
+    )
 }
 
 fn wall_clock() -> Clock {
@@ -361,7 +344,7 @@ pub struct SimulatedDriverRig {
 pub const DEVICE_STEP: f64 = 1e-3;
 
 impl SimulatedDriverRig {
-    fn build(config: &RigConfig) -> Result<Self, RigError> {
+    fn build(config: &RigConfig, pacing: Pacing) -> Result<Self, RigError> {
         let servo_bus = VirtualBus::new();
         let imu_bus = VirtualBus::new();
         let sim = simulated_devices(config, &servo_bus, &imu_bus)?;
@@ -369,9 +352,10 @@ impl SimulatedDriverRig {
         let inner = driver_rig(
             "sim",
             config,
-            servo_bus.endpoint(),
-            Some(imu_bus.endpoint()),
+            Box::new(servo_bus.endpoint()),
+            Some(Box::new(imu_bus.endpoint())),
             Box::new(clock),
+            pacing,
         )?;
         Ok(Self {
             inner,
@@ -385,7 +369,7 @@ impl SimulatedDriverRig {
     /// # Errors
     /// [`RigError::Config`] for an invalid configuration.
     pub fn open(config: &RigConfig) -> Result<Self, RigError> {
-        let mut rig = Self::build(config)?;
+        let mut rig = Self::build(config, Pacing::RealTime)?;
         rig.runner = Some(SimRigRunner::start(
             Arc::clone(&rig.sim),
             Duration::from_millis(1),
@@ -398,7 +382,7 @@ impl SimulatedDriverRig {
     /// # Errors
     /// [`RigError::Config`] for an invalid configuration.
     pub fn lockstep(config: &RigConfig) -> Result<Self, RigError> {
-        Self::build(config)
+        Self::build(config, Pacing::Lockstep)
     }
 
     /// Advances a lockstep rig's devices by `period` s in steps of about [`DEVICE_STEP`]
@@ -435,6 +419,21 @@ impl Rig for SimulatedDriverRig {
     fn geometry(&self) -> RobotGeometry {
         self.inner.geometry()
     }
+    fn notes(&self) -> Vec<String> {
+        self.inner.notes()
+    }
+    fn set_interrupt(&mut self, flag: std::sync::Arc<std::sync::atomic::AtomicBool>) {
+        self.inner.set_interrupt(flag);
+    }
+    fn set_io_budget(&mut self, budget: Duration) {
+        self.inner.set_io_budget(budget);
+    }
+    fn service(&mut self) -> Result<(), RigError> {
+        self.inner.service()
+    }
+    fn poll_event(&mut self) -> Option<RigEvent> {
+        self.inner.poll_event()
+    }
     fn enable(&mut self) -> Result<(), RigError> {
         self.inner.enable()
     }
@@ -463,6 +462,9 @@ impl Rig for SimulatedDriverRig {
     fn estop(&mut self) -> Result<(), RigError> {
         self.inner.estop()
     }
+    fn fault_stop(&mut self) -> Result<(), RigError> {
+        self.inner.fault_stop()
+    }
 }
 
 /// The drivers on real buses opened by `open_bus`: the servos' bus, and the IMU's unless it is
@@ -480,7 +482,14 @@ fn hardware_rig(
     } else {
         Some(open_bus(imu)?)
     };
-    driver_rig(kind, config, servo_bus, imu_bus, wall_clock())
+    driver_rig(
+        kind,
+        config,
+        servo_bus,
+        imu_bus,
+        wall_clock(),
+        Pacing::RealTime,
+    )
 }
 
 /// Opens the rig `spec` names, configured by `config`.

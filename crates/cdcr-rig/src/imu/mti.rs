@@ -46,6 +46,7 @@
 //! acceleration includes gravity in the sensor frame, free acceleration is in the reference
 //! frame; [`ImuMounting`](crate::imu::ImuMounting) maps them onto the robot.
 
+use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use nalgebra::UnitQuaternion;
@@ -54,6 +55,7 @@ use crate::bus::CanBus;
 use crate::error::{DecodeError, FrameStats, RigError};
 use crate::frame::{CanFrame, FrameError, MAX_EXTENDED_ID, MAX_STANDARD_ID};
 use crate::imu::{ImuDriver, ImuReading};
+use crate::servo::{Time, millis};
 
 /// The quaternion's scale: a component is `raw / 32767`.
 pub const QUATERNION_SCALE: f64 = 32767.0;
@@ -249,6 +251,9 @@ pub struct MtiConfig {
     /// The message that closes a group as soon as it arrives; none by default (a group closes
     /// when the next one starts, see the module docs).
     pub group_end: Option<MtiMessageKind>,
+    /// How long the sensor may be silent, once supervised, before it is a fault (the rig then
+    /// stops), ms. Default 100 (ten periods at 100 Hz). At least the staleness limit.
+    pub silence_limit_ms: u64,
 }
 
 impl Default for MtiConfig {
@@ -260,6 +265,7 @@ impl Default for MtiConfig {
             sample_time_unit: SampleTimeUnit::Ticks100us,
             staleness_limit_ms: 50,
             group_end: None,
+            silence_limit_ms: 100,
         }
     }
 }
@@ -293,6 +299,12 @@ impl MtiConfig {
                     )));
                 }
             }
+        }
+        if self.silence_limit_ms < self.staleness_limit_ms {
+            return Err(RigError::Config(format!(
+                "MTi silence_limit_ms {} must be at least staleness_limit_ms {}",
+                self.silence_limit_ms, self.staleness_limit_ms
+            )));
         }
         if self.staleness_limit_ms == 0 {
             return Err(RigError::Config(
@@ -645,42 +657,56 @@ impl MtiAssembler {
 /// caller there.
 const MAX_FRAMES_PER_POLL: usize = 4096;
 
-/// Readings kept for [`ImuDriver::poll`] before the oldest is dropped (10 s at 100 Hz: a
-/// caller that stops polling does not grow memory).
+/// Readings kept for [`MtiReceiver::poll_reading`] before the oldest is dropped (10 s at
+/// 100 Hz: a caller that stops taking them does not grow memory).
 const MAX_PENDING_READINGS: usize = 1000;
 
-/// The MTi on a [`CanBus`]: takes in its messages and keeps the newest complete reading.
-pub struct MtiImu<B: CanBus> {
-    bus: B,
+/// Something [`MtiReceiver`] reports.
+#[derive(Debug)]
+pub enum MtiEvent {
+    /// The sensor sent an Error message.
+    Error(RigError),
+    /// The sensor has been silent longer than its silence limit (once per silence).
+    Silent(RigError),
+}
+
+/// The MTi's CAN output as a sans-IO receiver: frames and the time in; complete readings,
+/// staleness and faults out.
+pub struct MtiReceiver {
     config: MtiConfig,
     codec: MtiCodec,
     assembler: MtiAssembler,
     stats: FrameStats,
-    latest: Option<(ImuReading, Instant)>,
-    created: Instant,
+    latest: Option<(ImuReading, Time)>,
+    created: Time,
+    supervised_since: Option<Time>,
+    silence_reported: bool,
     errors: u64,
     completed: Vec<ImuReading>,
-    pending: std::collections::VecDeque<ImuReading>,
+    pending: VecDeque<ImuReading>,
+    events: VecDeque<MtiEvent>,
 }
 
-impl<B: CanBus> MtiImu<B> {
-    /// A driver for the sensor on `bus`.
+impl MtiReceiver {
+    /// A receiver for the sensor `config` describes, made at `now`.
     ///
     /// # Errors
     /// [`RigError::Config`] if the configuration does not validate.
-    pub fn new(bus: B, config: MtiConfig) -> Result<Self, RigError> {
+    pub fn new(config: MtiConfig, now: Time) -> Result<Self, RigError> {
         let codec = MtiCodec::new(&config)?;
         Ok(Self {
-            bus,
             assembler: MtiAssembler::new(&config),
             codec,
             config,
             stats: FrameStats::default(),
             latest: None,
-            created: Instant::now(),
+            created: now,
+            supervised_since: None,
+            silence_reported: false,
             errors: 0,
             completed: Vec::new(),
-            pending: std::collections::VecDeque::new(),
+            pending: VecDeque::new(),
+            events: VecDeque::new(),
         })
     }
 
@@ -696,78 +722,128 @@ impl<B: CanBus> MtiImu<B> {
         self.errors
     }
 
-    /// Gives the bus back.
-    pub fn into_bus(self) -> B {
-        self.bus
+    /// Traffic counters.
+    #[must_use]
+    pub fn stats(&self) -> FrameStats {
+        self.stats
     }
 
-    fn limit(&self) -> Duration {
-        Duration::from_millis(self.config.staleness_limit_ms)
+    /// Whether `frame` is one of the sensor's messages (by identifier and format).
+    #[must_use]
+    pub fn accepts(&self, frame: &CanFrame) -> bool {
+        frame.is_extended() == self.config.extended_ids
+            && self.config.ids.kind(frame.id()).is_some()
     }
-}
 
-fn millis(d: Duration) -> u64 {
-    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
-}
+    /// Counts a frame on the sensor's bus that is nobody's.
+    pub fn count_foreign(&mut self) {
+        self.stats.foreign += 1;
+    }
 
-impl<B: CanBus> ImuDriver for MtiImu<B> {
-    /// Takes in every waiting frame (at most 4096) and returns the oldest reading they (or
-    /// earlier frames) completed that was not yet returned: call it until `None` for every
-    /// sample in order. An Error message from the sensor is returned as [`RigError::State`]
-    /// after all the frames are taken in (the readings they completed stay queued).
-    fn poll(&mut self) -> Result<Option<ImuReading>, RigError> {
-        let mut error = None;
-        for _ in 0..MAX_FRAMES_PER_POLL {
-            let Some(frame) = self.bus.try_recv()? else {
-                break;
-            };
-            let message = match self.codec.decode(&frame) {
-                Ok(m) => m,
-                Err(e) => {
-                    self.stats.count(&e);
-                    continue;
-                }
-            };
-            self.stats.received += 1;
-            if let MtiMessage::Error(code) = message {
-                self.errors += 1;
-                error.get_or_insert(code);
-                continue;
+    /// Takes in one frame received at `now`.
+    pub fn handle_frame(&mut self, frame: &CanFrame, now: Time) {
+        let message = match self.codec.decode(frame) {
+            Ok(m) => m,
+            Err(e) => {
+                self.stats.count(&e);
+                return;
             }
-            self.assembler.push(&message, &mut self.completed);
-            for reading in self.completed.drain(..) {
-                self.latest = Some((reading, Instant::now()));
-                if self.pending.len() >= MAX_PENDING_READINGS {
-                    self.pending.pop_front();
-                }
-                self.pending.push_back(reading);
-            }
-        }
-        if let Some(code) = error {
-            return Err(RigError::State {
+        };
+        self.stats.received += 1;
+        if let MtiMessage::Error(code) = message {
+            self.errors += 1;
+            self.events.push_back(MtiEvent::Error(RigError::State {
                 device: "MTi".into(),
                 what: format!("error message {code:#04x}: {}", error_text(code)),
-            });
+            }));
+            return;
         }
-        Ok(self.pending.pop_front())
+        self.assembler.push(&message, &mut self.completed);
+        for reading in self.completed.drain(..) {
+            self.latest = Some((reading, now));
+            self.silence_reported = false;
+            if self.pending.len() >= MAX_PENDING_READINGS {
+                self.pending.pop_front();
+            }
+            self.pending.push_back(reading);
+        }
     }
 
-    fn latest(&self) -> Option<(ImuReading, Duration)> {
-        self.latest.map(|(r, at)| (r, at.elapsed()))
+    /// Starts (or restarts, from `now`) the silence supervision: from then on, a sensor silent
+    /// for longer than `silence_limit_ms` is an [`MtiEvent::Silent`].
+    pub fn supervise(&mut self, now: Time) {
+        self.supervised_since = Some(now);
+        self.silence_reported = false;
     }
 
-    /// Fails when the newest reading is older than the staleness limit; with none yet, when the
-    /// driver has waited longer than the limit since it was made (the age reported is that
-    /// wait), so a sensor that never speaks is flagged too.
-    fn check_fresh(&self) -> Result<(), RigError> {
-        let age = match self.latest {
-            Some((_, at)) => at.elapsed(),
-            None => self
-                .created
-                .elapsed()
-                .max(self.limit() + Duration::from_millis(1)),
+    /// Stops the silence supervision.
+    pub fn unsupervise(&mut self) {
+        self.supervised_since = None;
+    }
+
+    fn silence_limit(&self) -> Duration {
+        Duration::from_millis(self.config.silence_limit_ms)
+    }
+
+    /// Time is `now`: a supervised sensor silent too long is reported.
+    pub fn handle_timeout(&mut self, now: Time) {
+        let Some(since) = self.supervised_since else {
+            return;
         };
-        if age > self.limit() {
+        if self.silence_reported {
+            return;
+        }
+        let last = self.latest.map_or(since, |(_, at)| at.max(since));
+        let silent = now.saturating_sub(last);
+        if silent > self.silence_limit() {
+            self.silence_reported = true;
+            self.events.push_back(MtiEvent::Silent(RigError::Timeout {
+                device: "MTi".into(),
+                expected: "IMU output".into(),
+                timeout_ms: self.config.silence_limit_ms,
+            }));
+        }
+    }
+
+    /// When [`handle_timeout`](Self::handle_timeout) must be called next.
+    #[must_use]
+    pub fn poll_timeout(&self) -> Option<Time> {
+        let since = self.supervised_since.filter(|_| !self.silence_reported)?;
+        let last = self.latest.map_or(since, |(_, at)| at.max(since));
+        Some(last + self.silence_limit() + Duration::from_micros(1))
+    }
+
+    /// The oldest complete reading not yet taken: call until `None` for every sample in order.
+    pub fn poll_reading(&mut self) -> Option<ImuReading> {
+        self.pending.pop_front()
+    }
+
+    /// The next event.
+    pub fn poll_event(&mut self) -> Option<MtiEvent> {
+        self.events.pop_front()
+    }
+
+    /// The newest reading and its age at `now`.
+    #[must_use]
+    pub fn latest(&self, now: Time) -> Option<(ImuReading, Duration)> {
+        self.latest.map(|(r, at)| (r, now.saturating_sub(at)))
+    }
+
+    /// Fails when the newest reading is older than the staleness limit at `now`; with none yet,
+    /// when the receiver has waited longer than the limit since it was made (the age reported
+    /// is that wait), so a sensor that never speaks is flagged too.
+    ///
+    /// # Errors
+    /// [`RigError::StaleImu`].
+    pub fn check_fresh(&self, now: Time) -> Result<(), RigError> {
+        let limit = Duration::from_millis(self.config.staleness_limit_ms);
+        let age = match self.latest {
+            Some((_, at)) => now.saturating_sub(at),
+            None => now
+                .saturating_sub(self.created)
+                .max(limit + Duration::from_millis(1)),
+        };
+        if age > limit {
             Err(RigError::StaleImu {
                 age_ms: millis(age),
                 limit_ms: self.config.staleness_limit_ms,
@@ -776,9 +852,85 @@ impl<B: CanBus> ImuDriver for MtiImu<B> {
             Ok(())
         }
     }
+}
+
+/// The MTi on a [`CanBus`] (the blocking adapter of [`MtiReceiver`]): takes in its messages and
+/// keeps the newest complete reading, timed by the wall clock.
+pub struct MtiImu<B: CanBus> {
+    bus: B,
+    receiver: MtiReceiver,
+    epoch: Instant,
+}
+
+impl<B: CanBus> MtiImu<B> {
+    /// A driver for the sensor on `bus`.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] if the configuration does not validate.
+    pub fn new(bus: B, config: MtiConfig) -> Result<Self, RigError> {
+        Ok(Self {
+            bus,
+            receiver: MtiReceiver::new(config, Duration::ZERO)?,
+            epoch: Instant::now(),
+        })
+    }
+
+    /// The configuration.
+    #[must_use]
+    pub fn config(&self) -> &MtiConfig {
+        self.receiver.config()
+    }
+
+    /// Error messages received from the sensor.
+    #[must_use]
+    pub fn errors(&self) -> u64 {
+        self.receiver.errors()
+    }
+
+    /// Gives the bus back.
+    pub fn into_bus(self) -> B {
+        self.bus
+    }
+
+    fn now(&self) -> Time {
+        self.epoch.elapsed()
+    }
+}
+
+impl<B: CanBus> ImuDriver for MtiImu<B> {
+    /// Takes in every waiting frame (at most 4096) and returns the oldest reading they (or
+    /// earlier frames) completed that was not yet returned: call it until `None` for every
+    /// sample in order. An Error message from the sensor is returned as [`RigError::State`]
+    /// after all the frames are taken in (the readings they completed stay queued).
+    fn poll(&mut self) -> Result<Option<ImuReading>, RigError> {
+        for _ in 0..MAX_FRAMES_PER_POLL {
+            let Some(frame) = self.bus.try_recv()? else {
+                break;
+            };
+            let now = self.now();
+            self.receiver.handle_frame(&frame, now);
+        }
+        let mut error = None;
+        while let Some(event) = self.receiver.poll_event() {
+            let (MtiEvent::Error(e) | MtiEvent::Silent(e)) = event;
+            error.get_or_insert(e);
+        }
+        match error {
+            Some(e) => Err(e),
+            None => Ok(self.receiver.poll_reading()),
+        }
+    }
+
+    fn latest(&self) -> Option<(ImuReading, Duration)> {
+        self.receiver.latest(self.now())
+    }
+
+    fn check_fresh(&self) -> Result<(), RigError> {
+        self.receiver.check_fresh(self.now())
+    }
 
     fn stats(&self) -> FrameStats {
-        self.stats
+        self.receiver.stats()
     }
 }
 

@@ -1,12 +1,212 @@
-//! Servo drivers behind one trait, and the spool that turns cable length into motor turns.
+//! Servo drivers, and the spool that turns cable length into motor turns.
 //!
 //! - [`sca`]: the INNFOS/Mintasca SCA protocol of the paper's QDD-NU80-6.
 //! - [`cia402`]: any CiA 402 drive in profile position mode (CANopen NMT, SDO, heartbeat, EMCY).
+//!
+//! Each protocol's driver is a sans-IO state machine behind [`ServoDriver`]: frames and time
+//! in, frames and events out, no bus and no clock of its own (as the simulated devices are, and
+//! as `quinn-proto` is for QUIC). The rig ([`crate::driver_rig`]) owns the bus and the clock
+//! and runs four of them at once, so "stop all four, wait for four confirmations" is one
+//! exchange on the bus, not four timeouts in a row. Each protocol also has a thin blocking
+//! adapter behind [`Actuator`] (`ScaServo`, `Cia402Servo`): one servo on one bus, each call
+//! waiting for its own outcome, for tests and hand checks.
 
 pub mod cia402;
 pub mod sca;
 
+use std::time::Duration;
+
 use crate::error::{FrameStats, RigError};
+use crate::frame::CanFrame;
+
+/// A time on the rig's clock: since an arbitrary epoch, monotonic. The drivers never read a
+/// clock; they are told the time with every input.
+pub type Time = Duration;
+
+/// Identifies one operation started on a [`ServoDriver`]; its [`ServoEvent::Done`] carries it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct OpId(pub u64);
+
+/// What the rig can ask of a servo, whatever its protocol.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ServoOp {
+    /// From power-on (or a fault, or a stop) to following position targets, holding where it
+    /// is.
+    Enable,
+    /// Read position, speed, current and status.
+    Read,
+    /// A new position target, motor turns.
+    Target(f64),
+    /// Stop at this strength ([`StopLevel`]).
+    Stop(StopLevel),
+    /// Clear latched alarms or faults (the servo stays disabled until [`ServoOp::Enable`]).
+    ClearFaults,
+}
+
+/// How hard a stop is, weakest first. A protocol without a level maps it to the next stronger
+/// one it has ([`ServoDriver::stop_chain`]).
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum StopLevel {
+    /// Stop now and hold, powered: CiA 402 quick stop (controlword 0x02).
+    QuickStop,
+    /// Remove power from the motor: CiA 402 disable voltage (controlword 0x00), SCA power off
+    /// (`2A 00`).
+    Disable,
+    /// Take the node out of operation altogether: CiA 301 NMT stop (`000#02 node`), which a
+    /// drive whose controlword is no longer heard still obeys.
+    NmtStop,
+}
+
+impl StopLevel {
+    /// The level's name on the wire (`quick_stop`, `disable`, `nmt_stop`).
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::QuickStop => "quick_stop",
+            Self::Disable => "disable",
+            Self::NmtStop => "nmt_stop",
+        }
+    }
+}
+
+/// What a finished operation produced.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Completed {
+    /// [`ServoOp::Enable`]: following targets, holding where it is.
+    Enabled,
+    /// [`ServoOp::Read`].
+    Reading(ServoReading),
+    /// [`ServoOp::Target`]: the servo took the target.
+    TargetSet,
+    /// [`ServoOp::Stop`]: the servo confirmed the stop at this level.
+    Stopped(StopLevel),
+    /// [`ServoOp::ClearFaults`].
+    Cleared,
+    /// A protocol-specific request of a blocking adapter (its value is kept by the driver).
+    Raw,
+}
+
+/// Something a [`ServoDriver`] reports.
+#[derive(Debug)]
+pub enum ServoEvent {
+    /// An operation finished (or failed, or was preempted by a stop).
+    Done {
+        /// Which.
+        id: OpId,
+        /// What it produced.
+        result: Result<Completed, RigError>,
+    },
+    /// The servo failed on its own: an alarm, an emergency, a lost heartbeat, a reboot.
+    Fault(RigError),
+}
+
+/// One servo's protocol as a sans-IO state machine (see the [module documentation](self)).
+///
+/// The caller puts every frame the servo [`accepts`](Self::accepts) into
+/// [`handle_frame`](Self::handle_frame), calls [`handle_timeout`](Self::handle_timeout) no later
+/// than [`poll_timeout`](Self::poll_timeout), sends what [`poll_transmit`](Self::poll_transmit)
+/// gives, and takes [`poll_event`](Self::poll_event)s. Operations run one at a time: a stop
+/// preempts whatever runs (that operation ends with an error); others wait behind the running
+/// one, a newer one of the same kind replacing an older waiting one.
+pub trait ServoDriver: Send {
+    /// A name for messages, e.g. `SCA 0x01`.
+    fn name(&self) -> &str;
+
+    /// Whether `frame` is this servo's (its replies, heartbeats, emergencies).
+    fn accepts(&self, frame: &CanFrame) -> bool;
+
+    /// Takes in one frame the servo accepts, received at `now`.
+    fn handle_frame(&mut self, frame: &CanFrame, now: Time);
+
+    /// Time is `now`: reply timeouts expire, periodic requests and supervision run.
+    fn handle_timeout(&mut self, now: Time);
+
+    /// The next frame to put on the bus.
+    fn poll_transmit(&mut self) -> Option<CanFrame>;
+
+    /// When [`handle_timeout`](Self::handle_timeout) must be called next, at the latest.
+    fn poll_timeout(&self) -> Option<Time>;
+
+    /// The next event.
+    fn poll_event(&mut self) -> Option<ServoEvent>;
+
+    /// Starts `op` at `now` (see the trait's documentation for the order).
+    fn start(&mut self, op: ServoOp, now: Time) -> OpId;
+
+    /// Whether an operation runs or waits.
+    fn is_busy(&self) -> bool;
+
+    /// The stops to try, weakest first, for a stop that starts at `first`: each is sent if the
+    /// one before it is not confirmed in time.
+    fn stop_chain(&self, first: StopLevel) -> Vec<StopLevel>;
+
+    /// Whether the servo was last seen following targets (enabled).
+    fn is_enabled(&self) -> bool;
+
+    /// What enable found that a user should know (optional objects the drive lacks, a missing
+    /// heartbeat consumer, retried transfers).
+    fn notes(&self) -> Vec<String>;
+
+    /// Traffic counters.
+    fn stats(&self) -> FrameStats;
+
+    /// Counts a frame on the bus that is nobody's.
+    fn count_foreign(&mut self) {}
+}
+
+impl<D: ServoDriver + ?Sized> ServoDriver for Box<D> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn accepts(&self, frame: &CanFrame) -> bool {
+        (**self).accepts(frame)
+    }
+    fn handle_frame(&mut self, frame: &CanFrame, now: Time) {
+        (**self).handle_frame(frame, now);
+    }
+    fn handle_timeout(&mut self, now: Time) {
+        (**self).handle_timeout(now);
+    }
+    fn poll_transmit(&mut self) -> Option<CanFrame> {
+        (**self).poll_transmit()
+    }
+    fn poll_timeout(&self) -> Option<Time> {
+        (**self).poll_timeout()
+    }
+    fn poll_event(&mut self) -> Option<ServoEvent> {
+        (**self).poll_event()
+    }
+    fn start(&mut self, op: ServoOp, now: Time) -> OpId {
+        (**self).start(op, now)
+    }
+    fn is_busy(&self) -> bool {
+        (**self).is_busy()
+    }
+    fn stop_chain(&self, first: StopLevel) -> Vec<StopLevel> {
+        (**self).stop_chain(first)
+    }
+    fn is_enabled(&self) -> bool {
+        (**self).is_enabled()
+    }
+    fn notes(&self) -> Vec<String> {
+        (**self).notes()
+    }
+    fn stats(&self) -> FrameStats {
+        (**self).stats()
+    }
+    fn count_foreign(&mut self) {
+        (**self).count_foreign();
+    }
+}
+
+/// A milliseconds figure of a [`Duration`], saturating.
+#[must_use]
+pub(crate) fn millis(d: Duration) -> u64 {
+    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
+}
 
 /// One position-controlled servo, whatever its protocol. Positions are motor turns and speeds
 /// motor turns per second, on the motor side of any gearbox the driver's configuration does
