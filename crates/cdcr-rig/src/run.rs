@@ -1,15 +1,23 @@
-//! An experiment on any [`Rig`]: the same configuration, reference and controller as
-//! [`cdcr_core::experiment`], with the rig in the plant's place.
+//! The closed loop of an experiment on any [`Rig`]: the same configuration, reference and
+//! controller as [`cdcr_core::experiment`], and the same step ([`Planner::plan`], then
+//! [`Plan::record`]), with the rig in the plant's place.
 //!
-//! Each step `k`: [`Rig::sample`] gives the estimate, the controller computes the control for
-//! the reference window at `k`, [`Rig::apply`] sends it, and `pace(period)` lets one period
-//! pass (a lockstep simulation advances its devices; a real rig's loop waits for the next
-//! deadline). Before step 0 the rig rests, still, for the plant configuration's `rest_time`,
-//! so the estimator has the straight robot's IMU samples (as the simulated plant's host does).
+//! Each step `k` is two halves with a check between them:
+//! 1. [`RigRun::observe`]: the rig's sample becomes the planner's input (step, estimate);
+//! 2. a [`Planner`] plans the control (here, or on another thread: the bridge plans on one of
+//!    its own, so that a slow controller never holds up its control loop);
+//! 3. the caller's guard checks the plan (the bridge's safety policy);
+//! 4. [`RigRun::apply`]: the control goes to the rig and the step is recorded.
+//!
+//! [`RigRun::step`] does all four in one call with a local planner and lets one period pass
+//! (`pace`: a lockstep simulation advances its devices; a real rig's caller waits for the next
+//! deadline). The bridge calls the halves itself; both run this code. Before step 0 the rig
+//! rests, still, for the plant configuration's `rest_time`, so the estimator has the straight
+//! robot's IMU samples (as the simulated plant's host does).
 
 use cdcr_core::CoreError;
-use cdcr_core::TrackingController;
-use cdcr_core::experiment::{ExperimentConfig, Metrics, RunLog, StepRecord};
+use cdcr_core::experiment::{ExperimentConfig, Metrics, Plan, Planner, RunLog, StepRecord};
+use cdcr_core::model::STATE_DIM;
 use cdcr_core::trajectory::ReferenceTrajectory;
 
 use crate::error::RigError;
@@ -24,32 +32,67 @@ pub enum RunError {
     /// The rig failed (the caller should stop it).
     #[error(transparent)]
     Rig(#[from] RigError),
+    /// The guard refused the plan: nothing was sent.
+    #[error("refused at step {k}: {reason}")]
+    Refused {
+        /// The step.
+        k: usize,
+        /// Why.
+        reason: String,
+    },
+    /// The plan is not for the step the run is at.
+    #[error("a plan for step {plan} at step {expected}")]
+    WrongStep {
+        /// The plan's step.
+        plan: usize,
+        /// The run's.
+        expected: usize,
+    },
+}
+
+/// What the planner needs for the next step, and the rig's sample it came from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    /// The step.
+    pub k: usize,
+    /// The rig's sample at the step.
+    pub sample: RigSample,
+}
+
+impl Observation {
+    /// The estimate the controller is given.
+    #[must_use]
+    pub fn estimate(&self) -> &[f64; STATE_DIM] {
+        &self.sample.estimate
+    }
 }
 
 /// An experiment being run on a rig, one step at a time.
 pub struct RigRun {
     config: ExperimentConfig,
     reference: ReferenceTrajectory,
-    controller: Box<dyn TrackingController>,
     log: RunLog,
     last: Option<RigSample>,
 }
 
 impl RigRun {
-    /// Sets `config` up: validates it, samples the reference, builds the controller.
+    /// Sets `config` up: validates it and samples the reference (the planner is the caller's:
+    /// [`Planner::new`] with the same configuration).
     ///
     /// # Errors
     /// The first invalid parameter.
     pub fn new(config: ExperimentConfig) -> Result<Self, CoreError> {
-        let (reference, controller) = config.reference_and_controller()?;
-        let log = RunLog {
-            period: config.period,
-            records: Vec::with_capacity(reference.steps()),
-        };
+        config.validate()?;
+        let reference = ReferenceTrajectory::sample(
+            &config.task,
+            &config.geometry,
+            config.period,
+            config.duration,
+        )?;
+        let log = RunLog::for_run(&config, reference.steps());
         Ok(Self {
             config,
             reference,
-            controller,
             log,
             last: None,
         })
@@ -61,16 +104,28 @@ impl RigRun {
         &self.config
     }
 
-    /// The sampled reference.
+    /// The sampled reference (the run's steps, without the planner's look-ahead).
     #[must_use]
     pub fn reference(&self) -> &ReferenceTrajectory {
         &self.reference
     }
 
+    /// Steps in the whole run.
+    #[must_use]
+    pub fn steps(&self) -> usize {
+        self.reference.steps()
+    }
+
+    /// The next step to take.
+    #[must_use]
+    pub fn next_step(&self) -> usize {
+        self.log.records.len()
+    }
+
     /// Whether every step has been taken.
     #[must_use]
     pub fn is_finished(&self) -> bool {
-        self.log.records.len() >= self.reference.steps()
+        self.next_step() >= self.steps()
     }
 
     /// The rig's sample at the latest step.
@@ -94,43 +149,70 @@ impl RigRun {
         Ok(())
     }
 
-    /// Takes one step (nothing once finished): sample, control, apply, then `pace(period)`.
-    /// `clock` (s) times the controller. Returns the step's record.
+    /// The first half of the next step: what the planner needs, from the rig's `sample`.
+    /// `None` once finished.
+    #[must_use]
+    pub fn observe(&self, sample: RigSample) -> Option<Observation> {
+        (!self.is_finished()).then(|| Observation {
+            k: self.next_step(),
+            sample,
+        })
+    }
+
+    /// The second half: `plan` (the planner's for `observation`) goes to the rig for one
+    /// period, and the step is recorded (against the true state where the rig is simulated,
+    /// else the estimate).
     ///
     /// # Errors
-    /// A controller error or a rig fault.
+    /// [`RunError::WrongStep`] for a plan of another step; the rig's refusal or failure.
+    pub fn apply(
+        &mut self,
+        rig: &mut dyn Rig,
+        observation: Observation,
+        plan: &Plan,
+    ) -> Result<&StepRecord, RunError> {
+        let expected = self.next_step();
+        if plan.k != expected || observation.k != expected {
+            return Err(RunError::WrongStep {
+                plan: plan.k,
+                expected,
+            });
+        }
+        rig.apply(plan.control, self.config.period)?;
+        let sample = observation.sample;
+        let state = sample.truth.unwrap_or(sample.estimate);
+        self.log.records.push(plan.record(state, sample.cables));
+        self.last = Some(sample);
+        self.log.records.last().ok_or(RunError::WrongStep {
+            plan: plan.k,
+            expected,
+        })
+    }
+
+    /// One whole step (nothing once finished): sample, plan with `planner`, `guard` the plan
+    /// (an `Err` refuses it: nothing is sent), apply, then `pace(period)`. `clock` (s) times
+    /// the controller.
+    ///
+    /// # Errors
+    /// A controller error, the guard's refusal, or a rig fault.
     pub fn step(
         &mut self,
         rig: &mut dyn Rig,
+        planner: &mut Planner,
+        guard: &mut dyn FnMut(&Plan, &RigSample) -> Result<(), String>,
         clock: &mut dyn FnMut() -> f64,
         pace: &mut dyn FnMut(f64),
     ) -> Result<Option<&StepRecord>, RunError> {
-        let k = self.log.records.len();
-        if k >= self.reference.steps() {
+        let Some(observation) = self.observe(rig.sample()?) else {
             return Ok(None);
-        }
-        let sample = rig.sample()?;
-        let window = self.reference.window(k);
-        let started = clock();
-        let step = self.controller.step(&sample.estimate, &window)?;
-        let solver_time = (clock() - started).max(0.0);
-        rig.apply(step.control, self.config.period)?;
+        };
+        let plan = planner.plan(observation.k, observation.estimate(), clock, None)?;
+        guard(&plan, &observation.sample).map_err(|reason| RunError::Refused {
+            k: observation.k,
+            reason,
+        })?;
+        self.apply(rig, observation, &plan)?;
         pace(self.config.period);
-        #[allow(clippy::cast_precision_loss)]
-        let time = k as f64 * self.config.period;
-        self.log.records.push(StepRecord {
-            time,
-            reference: window.at(0).state,
-            state: sample.truth.unwrap_or(sample.estimate),
-            estimate: sample.estimate,
-            control: step.control,
-            cables: sample.cables,
-            cost: step.solution.cost,
-            slack: step.solution.slack,
-            iterations: step.solution.iterations,
-            solver_time,
-        });
-        self.last = Some(sample);
         Ok(self.log.records.last())
     }
 
@@ -146,4 +228,10 @@ impl RigRun {
     pub fn metrics(&self) -> Metrics {
         Metrics::of(&self.config, &self.log)
     }
+}
+
+/// A guard that accepts every plan (for runs without a safety policy of their own; the rig
+/// still checks its limits).
+pub fn accept_all(_plan: &Plan, _sample: &RigSample) -> Result<(), String> {
+    Ok(())
 }

@@ -259,6 +259,20 @@ pub fn simulated_devices(
     servo_bus: &VirtualBus,
     imu_bus: &VirtualBus,
 ) -> Result<SimRig, RigError> {
+    simulated_devices_without(config, servo_bus, imu_bus, &[])
+}
+
+/// As [`simulated_devices`], with simulated CiA 402 drives that lack the objects `without`
+/// (e.g. 0x606C, optional in profile position mode).
+///
+/// # Errors
+/// [`RigError::Config`] for an invalid configuration.
+pub fn simulated_devices_without(
+    config: &RigConfig,
+    servo_bus: &VirtualBus,
+    imu_bus: &VirtualBus,
+    without: &[u16],
+) -> Result<SimRig, RigError> {
     config.validate()?;
     let plant = config.plant_config()?;
     let mut sim = SimRig::new(
@@ -282,7 +296,7 @@ pub fn simulated_devices(
                     node_id: id,
                     ..config.cia402.clone()
                 };
-                sim.add_servo(SimCia402Drive::new(&c), config.spools[i])?;
+                sim.add_servo(SimCia402Drive::new(&c).without(without), config.spools[i])?;
             }
         }
     }

@@ -3,11 +3,11 @@
 //! pure simulation (the core's plant driven directly).
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
-use cdcr_core::experiment::{ControllerSpec, ExperimentConfig, Metrics, run};
+use cdcr_core::experiment::{ControllerSpec, ExperimentConfig, Metrics, Planner, run};
 use cdcr_core::plant::PlantConfig;
 use cdcr_core::trajectory::Task;
 use cdcr_rig::rig::Rig;
-use cdcr_rig::run::RigRun;
+use cdcr_rig::run::{RigRun, accept_all};
 use cdcr_rig::select::{DEVICE_STEP, RigConfig, ServoProtocol, SimulatedDriverRig};
 
 /// The paper's experiment on `plant`.
@@ -31,11 +31,19 @@ fn through_drivers(config: &ExperimentConfig, servo: ServoProtocol, plant: &str)
     let mut rig = SimulatedDriverRig::lockstep(&rig_config).unwrap();
     rig.enable().unwrap();
     let mut run = RigRun::new(config.clone()).unwrap();
+    let mut planner = Planner::new(config).unwrap();
     let devices = rig.simulation().clone();
     let mut pace = |period: f64| devices.lock().unwrap().run_for(period, DEVICE_STEP);
     run.rest(&mut rig, &mut pace).unwrap();
     while !run.is_finished() {
-        run.step(&mut rig, &mut || 0.0, &mut pace).unwrap();
+        run.step(
+            &mut rig,
+            &mut planner,
+            &mut accept_all,
+            &mut || 0.0,
+            &mut pace,
+        )
+        .unwrap();
     }
     let stats = rig.drivers().stats();
     for s in &stats {

@@ -6,11 +6,11 @@
 //! lab plant, against the same experiment in pure simulation.
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
-use cdcr_core::experiment::{ControllerSpec, ExperimentConfig, Metrics, run};
+use cdcr_core::experiment::{ControllerSpec, ExperimentConfig, Metrics, Planner, run};
 use cdcr_core::plant::PlantConfig;
 use cdcr_core::trajectory::Task;
 use cdcr_rig::rig::{PlantRig, Rig};
-use cdcr_rig::run::RigRun;
+use cdcr_rig::run::{RigRun, accept_all};
 use cdcr_rig::select::{DEVICE_STEP, RigConfig, ServoProtocol, SimulatedDriverRig};
 
 fn circle(seed: u64) -> ExperimentConfig {
@@ -35,9 +35,11 @@ fn idle_then_run(
         pace(config.period);
     }
     let mut run = RigRun::new(config.clone()).unwrap();
+    let mut planner = Planner::new(config).unwrap();
     run.rest(rig, pace).unwrap();
     while !run.is_finished() {
-        run.step(rig, &mut || 0.0, pace).unwrap();
+        run.step(rig, &mut planner, &mut accept_all, &mut || 0.0, pace)
+            .unwrap();
     }
     run.metrics()
 }

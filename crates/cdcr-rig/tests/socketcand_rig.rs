@@ -5,10 +5,10 @@
 
 use std::time::{Duration, Instant};
 
-use cdcr_core::experiment::{ControllerSpec, ExperimentConfig, run};
+use cdcr_core::experiment::{ControllerSpec, ExperimentConfig, Planner, run};
 use cdcr_core::plant::PlantConfig;
 use cdcr_core::trajectory::Task;
-use cdcr_rig::run::RigRun;
+use cdcr_rig::run::{RigRun, accept_all};
 use cdcr_rig::select::{RigConfig, open};
 
 mod common;
@@ -34,6 +34,7 @@ fn the_circle_runs_through_socketcand_in_real_time() {
     let (_, pure) = run(&config, &mut || 0.0).unwrap();
 
     let mut experiment = RigRun::new(config.clone()).unwrap();
+    let mut planner = Planner::new(&config).unwrap();
     let start = Instant::now();
     let mut deadline = start;
     let mut late = 0u32;
@@ -48,7 +49,13 @@ fn the_circle_runs_through_socketcand_in_real_time() {
     let run_start = Instant::now();
     while !experiment.is_finished() {
         experiment
-            .step(rig.as_mut(), &mut || 0.0, &mut pace)
+            .step(
+                rig.as_mut(),
+                &mut planner,
+                &mut accept_all,
+                &mut || 0.0,
+                &mut pace,
+            )
             .unwrap();
     }
     let elapsed = run_start.elapsed().as_secs_f64();

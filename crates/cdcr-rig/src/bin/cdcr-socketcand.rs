@@ -14,6 +14,25 @@
 //! `--rig socketcand:HOST:PORT:can0,can1` drives it through the real drivers. The first line
 //! on stdout is `listening HOST:PORT` with the bound address (so `--listen 127.0.0.1:0` can be
 //! used and the port read back). The server runs until killed.
+//!
+//! # Fault injection (with `--sim`)
+//!
+//! One command a line on stdin, answered `ok LINE` (or `error LINE: why`) on stdout:
+//!
+//! | command | what the simulated device does |
+//! |---|---|
+//! | `silence servo N` / `restore servo N` | servo N (1–4) answers nothing and sends nothing / again |
+//! | `slow servo N MS` | servo N answers MS milliseconds late (0: at once again) |
+//! | `fault servo N CODE` | servo N raises its alarm (SCA alarm bits) or fault (CiA 402 EMCY code) CODE (hex with `0x`) and disables itself |
+//! | `silence imu` / `restore imu` | the MTi sends nothing / again |
+//! | `imu-error CODE` | the MTi sends an Error message CODE |
+//!
+//! With `--report`, each change of a servo's state is a line
+//! `state servo N ENABLED UNIX_US NAME` (ENABLED: 1 while it follows targets powered; UNIX_US:
+//! the wall clock, µs since the Unix epoch, when the change was seen, within 1 ms), and each
+//! heartbeat consumer timeout of a CiA 402 drive `consumer-timeout servo N LAST_HEARD_S
+//! DETECTED_S` (simulated time). `--cia402-without 0x606c,...` leaves objects out of the
+//! simulated CiA 402 drives.
 
 use std::io::Write as _;
 use std::process::ExitCode;
@@ -24,8 +43,8 @@ use std::time::Duration;
 use cdcr_rig::BusError;
 use cdcr_rig::bus::socketcand::{DEFAULT_PORT, SocketcandServer, validate_bus_name};
 use cdcr_rig::bus::{CanBus, VirtualBus};
-use cdcr_rig::select::{RigConfig, ServoProtocol, simulated_devices};
-use cdcr_rig::sim::rig::SimRigRunner;
+use cdcr_rig::select::{RigConfig, ServoProtocol, simulated_devices, simulated_devices_without};
+use cdcr_rig::sim::rig::{SimRig, SimRigRunner};
 
 const USAGE: &str = "usage: cdcr-socketcand [--listen HOST:PORT] [--bus NAME] [--sim [OPTIONS]]
 
@@ -37,6 +56,10 @@ Serves a virtual CAN bus with the socketcand protocol.
   --plant PRESET       the simulated robot: ideal, lab, lab-ekf (default lab)
   --seed N             seed of its noise (default 1)
   --imu-bus NAME       the IMU's bus name (default can1)
+  --cia402-without I,… leave CiA 402 objects out of the simulated drives (e.g. 0x606c)
+  --report             print each servo state change (and heartbeat consumer timeout)
+Fault injection on stdin (with --sim): silence|restore servo N, slow servo N MS,
+fault servo N CODE, silence|restore imu, imu-error CODE.
 The first line printed is `listening HOST:PORT`.";
 
 /// The command line.
@@ -56,6 +79,10 @@ struct Options {
     seed: u64,
     /// The IMU's bus name with `--sim`.
     imu_bus: String,
+    /// CiA 402 objects the simulated drives lack.
+    without: Vec<u16>,
+    /// Print servo state changes.
+    report: bool,
 }
 
 /// Parses the arguments after the program name; `Ok(None)` for `--help`.
@@ -68,6 +95,8 @@ fn parse_args(args: impl IntoIterator<Item = String>) -> Result<Option<Options>,
         plant: "lab".into(),
         seed: 1,
         imu_bus: "can1".into(),
+        without: Vec::new(),
+        report: false,
     };
     let mut args = args.into_iter();
     while let Some(arg) = args.next() {
@@ -102,6 +131,19 @@ fn parse_args(args: impl IntoIterator<Item = String>) -> Result<Option<Options>,
                     .map_err(|_| format!("--seed {v:?} is not a number"))?;
             }
             "--imu-bus" => options.imu_bus = value()?,
+            "--report" => options.report = true,
+            "--cia402-without" => {
+                for item in value()?.split(',') {
+                    let hex = item
+                        .trim()
+                        .trim_start_matches("0x")
+                        .trim_start_matches("0X");
+                    options.without.push(
+                        u16::from_str_radix(hex, 16)
+                            .map_err(|_| format!("--cia402-without: {item:?} is not an index"))?,
+                    );
+                }
+            }
             "-h" | "--help" => return Ok(None),
             other => return Err(format!("unknown argument {other:?}")),
         }
@@ -117,8 +159,14 @@ fn parse_args(args: impl IntoIterator<Item = String>) -> Result<Option<Options>,
 /// The buses a server exposes, by name.
 type Buses = Vec<(String, VirtualBus)>;
 
+/// The simulation behind a `--sim` server: the devices, and the thread moving them.
+struct Simulation {
+    rig: Arc<Mutex<SimRig>>,
+    _runner: SimRigRunner,
+}
+
 /// The buses the server exposes, and the simulation moving their devices (with `--sim`).
-fn build_buses(options: &Options) -> Result<(Buses, Option<SimRigRunner>), String> {
+fn build_buses(options: &Options) -> Result<(Buses, Option<Simulation>), String> {
     let servo_bus = VirtualBus::new();
     if !options.sim {
         return Ok((vec![(options.bus.clone(), servo_bus)], None));
@@ -130,16 +178,156 @@ fn build_buses(options: &Options) -> Result<(Buses, Option<SimRigRunner>), Strin
         seed: options.seed,
         ..RigConfig::default()
     };
-    let sim = simulated_devices(&config, &servo_bus, &imu_bus).map_err(|e| e.to_string())?;
-    let runner = SimRigRunner::start(Arc::new(Mutex::new(sim)), Duration::from_millis(1))
+    let sim = if options.without.is_empty() {
+        simulated_devices(&config, &servo_bus, &imu_bus)
+    } else {
+        simulated_devices_without(&config, &servo_bus, &imu_bus, &options.without)
+    }
+    .map_err(|e| e.to_string())?;
+    let rig = Arc::new(Mutex::new(sim));
+    let runner = SimRigRunner::start(Arc::clone(&rig), Duration::from_millis(1))
         .map_err(|e| e.to_string())?;
     Ok((
         vec![
             (options.bus.clone(), servo_bus),
             (options.imu_bus.clone(), imu_bus),
         ],
-        Some(runner),
+        Some(Simulation {
+            rig,
+            _runner: runner,
+        }),
     ))
+}
+
+/// One line on stdout, whole (several threads print).
+fn say(line: &str) {
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{line}").and_then(|()| out.flush());
+}
+
+fn unix_us() -> u128 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros())
+}
+
+fn lock(rig: &Mutex<SimRig>) -> std::sync::MutexGuard<'_, SimRig> {
+    rig.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Applies one fault-injection command.
+fn inject(rig: &Mutex<SimRig>, line: &str) -> Result<(), String> {
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let servo = |word: Option<&&str>| -> Result<usize, String> {
+        let n: usize = word
+            .ok_or("which servo?")?
+            .parse()
+            .map_err(|_| "a servo is 1 to 4".to_owned())?;
+        (1..=lock(rig).servo_count())
+            .contains(&n)
+            .then_some(n - 1)
+            .ok_or_else(|| format!("no servo {n}"))
+    };
+    let code = |word: Option<&&str>| -> Result<u32, String> {
+        let w = word.ok_or("which code?")?;
+        u32::from_str_radix(w.trim_start_matches("0x"), 16).map_err(|_| format!("{w:?} is not hex"))
+    };
+    let device = |i: usize| {
+        lock(rig)
+            .servo(i)
+            .ok_or_else(|| format!("no servo {}", i + 1))
+    };
+    match words.as_slice() {
+        ["silence" | "restore", "servo", ..] => {
+            let i = servo(words.get(2))?;
+            let on = words[0] == "silence";
+            device(i)?
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .set_silent(on);
+        }
+        ["slow", "servo", _, ms] => {
+            let i = servo(words.get(2))?;
+            let ms: u64 = ms
+                .parse()
+                .map_err(|_| format!("{ms:?} is not a number of ms"))?;
+            lock(rig).set_servo_delay(i, Duration::from_millis(ms));
+        }
+        ["fault", "servo", _, _] => {
+            let i = servo(words.get(2))?;
+            let code = code(words.get(3))?;
+            device(i)?
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .raise_fault(code);
+        }
+        ["silence" | "restore", "imu"] => lock(rig).set_imu_silent(words[0] == "silence"),
+        ["imu-error", _] => {
+            let code = code(words.get(1))?;
+            lock(rig).imu_error(u8::try_from(code).map_err(|_| "an MTi error code is one byte")?);
+        }
+        _ => return Err("unknown command".into()),
+    }
+    Ok(())
+}
+
+/// Reads fault-injection commands from stdin until it closes.
+fn listen_for_faults(rig: Arc<Mutex<SimRig>>) {
+    std::thread::spawn(move || {
+        for line in std::io::stdin().lines() {
+            let Ok(line) = line else { break };
+            let line = line.trim();
+            if line.is_empty() {
+                continue;
+            }
+            match inject(&rig, line) {
+                Ok(()) => say(&format!("ok {line}")),
+                Err(e) => say(&format!("error {line}: {e}")),
+            }
+        }
+    });
+}
+
+/// Prints every servo state change, looking every millisecond.
+fn report_states(rig: Arc<Mutex<SimRig>>) {
+    std::thread::spawn(move || {
+        let mut seen: Vec<Option<(bool, String)>> = Vec::new();
+        let mut losses: Vec<Option<(f64, f64)>> = Vec::new();
+        loop {
+            let (states, now_losses) = {
+                let sim = lock(&rig);
+                (sim.servo_states(), sim.heartbeat_losses())
+            };
+            let at = unix_us();
+            seen.resize(states.len(), None);
+            losses.resize(now_losses.len(), None);
+            for (i, s) in states.iter().enumerate() {
+                let now = Some((s.enabled, s.state.clone()));
+                if seen[i] != now {
+                    say(&format!(
+                        "state servo {} {} {at} {}",
+                        i + 1,
+                        u8::from(s.enabled),
+                        s.state
+                    ));
+                    seen[i] = now;
+                }
+            }
+            for (i, loss) in now_losses.iter().enumerate() {
+                if *loss != losses[i] {
+                    if let Some((last, detected)) = loss {
+                        say(&format!(
+                            "consumer-timeout servo {} {last:.4} {detected:.4}",
+                            i + 1
+                        ));
+                    }
+                    losses[i] = *loss;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    });
 }
 
 /// Binds the server: each `< open NAME >` gets a new endpoint of the bus of that name.
@@ -175,7 +363,7 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let (buses, _simulation) = match build_buses(&options) {
+    let (buses, simulation) = match build_buses(&options) {
         Ok(b) => b,
         Err(e) => {
             eprintln!("cdcr-socketcand: {e}");
@@ -197,6 +385,12 @@ fn main() -> ExitCode {
         return ExitCode::FAILURE;
     }
     drop(stdout);
+    if let Some(sim) = &simulation {
+        listen_for_faults(Arc::clone(&sim.rig));
+        if options.report {
+            report_states(Arc::clone(&sim.rig));
+        }
+    }
     server.serve_forever();
     ExitCode::SUCCESS
 }

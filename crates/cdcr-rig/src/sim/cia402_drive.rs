@@ -19,12 +19,20 @@
 //!   (bit 6) add to the running target.
 //! - The position window (0x6067) defaults to 1/1000 turn; bit 10 (target reached) is set when
 //!   |position − target| ≤ window and no set-point is buffered.
+//! - A heartbeat consumer (0x1016, one entry: sub 1 = `node << 16 | ms`): monitoring starts
+//!   with the first heartbeat from that node after the entry is written (CiA 301); when none
+//!   comes for the consumer time, the drive sends EMCY 0x8130 (heartbeat error), goes to FAULT
+//!   (the 0x6007 abort connection option "fault", the common default) and, if OPERATIONAL,
+//!   to PRE-OPERATIONAL (0x1029's default). Reset communication clears the entry.
+//! - Objects can be left out ([`SimCia402Drive::without`]): an SDO transfer to one is aborted
+//!   with 0x06020000, as a drive without it answers.
 
 use crate::frame::CanFrame;
 use crate::servo::cia402::{
-    Cia402Config, Cia402Scaling, DEFAULT_SIM_RATED_CURRENT_MA, DriveState, Emergency, Heartbeat,
-    NMT_ID, Nmt, NmtCommand, NmtState, NodeId, SDO_REQUEST_BASE, SdoRequest, SdoResponse, SdoValue,
-    abort, controlword as cw, current_per_mille, error_register, object, statusword as sw,
+    Cia402Config, Cia402Scaling, DEFAULT_SIM_RATED_CURRENT_MA, DriveState, Emergency,
+    HEARTBEAT_BASE, Heartbeat, NMT_ID, Nmt, NmtCommand, NmtState, NodeId, SDO_REQUEST_BASE,
+    SdoRequest, SdoResponse, SdoValue, abort, controlword as cw, current_per_mille, error_register,
+    object, statusword as sw,
 };
 use crate::sim::{SimNode, SimServo};
 
@@ -87,6 +95,23 @@ pub struct SimCia402Drive {
     rated_current_ma: u32,
     error_code: u16,
     error_register: u8,
+    missing: Vec<u16>,
+    consumer: Option<(u8, u16)>,
+    consumer_last: Option<f64>,
+    consumer_lost: Option<HeartbeatLoss>,
+    now: f64,
+}
+
+/// A heartbeat consumer timeout of the simulated drive: when the watched node was last heard
+/// and when the drive gave up on it, simulated time, s.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HeartbeatLoss {
+    /// The watched node.
+    pub node: u8,
+    /// Its last heartbeat.
+    pub last_heard: f64,
+    /// When the drive raised EMCY 0x8130.
+    pub detected: f64,
 }
 
 impl SimCia402Drive {
@@ -137,7 +162,33 @@ impl SimCia402Drive {
             rated_current_ma: default_rated_ma,
             error_code: 0,
             error_register: 0,
+            missing: Vec::new(),
+            consumer: None,
+            consumer_last: None,
+            consumer_lost: None,
+            now: 0.0,
         }
+    }
+
+    /// The same drive without the objects `indices` (e.g. 0x606C velocity actual, optional in
+    /// profile position mode, or 0x1016): transfers to them are aborted with "object does not
+    /// exist".
+    #[must_use]
+    pub fn without(mut self, indices: &[u16]) -> Self {
+        self.missing.extend_from_slice(indices);
+        self
+    }
+
+    /// The heartbeat consumer entry (node, ms), if written.
+    #[must_use]
+    pub fn heartbeat_consumer(&self) -> Option<(u8, u16)> {
+        self.consumer
+    }
+
+    /// The latest heartbeat consumer timeout, if one happened.
+    #[must_use]
+    pub fn heartbeat_loss(&self) -> Option<HeartbeatLoss> {
+        self.consumer_lost
     }
 
     /// The node id.
@@ -325,6 +376,18 @@ impl SimCia402Drive {
 
     fn upload(&self, index: u16, subindex: u8) -> Result<SdoValue, u32> {
         use object as o;
+        if self.missing.contains(&index) {
+            return Err(abort::NO_OBJECT);
+        }
+        if index == o::HEARTBEAT_CONSUMER_TIME {
+            return match subindex {
+                0 => Ok(SdoValue::from_u8(1)),
+                1 => Ok(SdoValue::from_u32(self.consumer.map_or(0, |(node, ms)| {
+                    (u32::from(node) << 16) | u32::from(ms)
+                }))),
+                _ => Err(abort::NO_SUBINDEX),
+            };
+        }
         let value = match index {
             o::DEVICE_TYPE => SdoValue::from_u32(o::DEVICE_TYPE_SERVO_402),
             o::ERROR_REGISTER => SdoValue::from_u8(self.error_register),
@@ -354,6 +417,19 @@ impl SimCia402Drive {
     fn download(&mut self, index: u16, subindex: u8, value: SdoValue) -> Result<(), u32> {
         use object as o;
         let size = self.upload(index, subindex)?.size().unwrap_or(4);
+        if index == o::HEARTBEAT_CONSUMER_TIME {
+            if subindex != 1 {
+                return Err(abort::READ_ONLY);
+            }
+            let Some(entry) = value.to_u32().filter(|_| value.fits(4)) else {
+                return Err(abort::LENGTH_MISMATCH);
+            };
+            let node = u8::try_from((entry >> 16) & 0xFF).unwrap_or(0);
+            let ms = u16::try_from(entry & 0xFFFF).unwrap_or(0);
+            self.consumer = (node != 0 && ms != 0).then_some((node, ms));
+            self.consumer_last = None;
+            return Ok(());
+        }
         let writable = matches!(
             index,
             o::HEARTBEAT_PRODUCER_TIME
@@ -455,6 +531,8 @@ impl SimCia402Drive {
     }
 
     fn reset_communication(&mut self) {
+        self.consumer = None;
+        self.consumer_last = None;
         self.heartbeat_ms = 0;
         self.last_heartbeat = None;
         self.nmt = NmtState::PreOperational;
@@ -476,6 +554,28 @@ impl SimCia402Drive {
         self.rated_current_ma = self.default_rated_ma;
         self.error_code = 0;
         self.error_register = 0;
+    }
+
+    /// The heartbeat consumer: a watched node silent for the consumer time is a heartbeat
+    /// event (CiA 301 §7.2.8.3.2.2).
+    fn watch_consumer(&mut self, now: f64) {
+        let (Some((node, ms)), Some(last)) = (self.consumer, self.consumer_last) else {
+            return;
+        };
+        if now - last <= f64::from(ms) * 1e-3 {
+            return;
+        }
+        // Monitoring starts again with the node's next heartbeat.
+        self.consumer_last = None;
+        self.consumer_lost = Some(HeartbeatLoss {
+            node,
+            last_heard: last,
+            detected: now,
+        });
+        if self.nmt == NmtState::Operational {
+            self.nmt = NmtState::PreOperational;
+        }
+        self.raise_fault(0x8130);
     }
 
     /// Sends what waits: the boot-up message, then EMCY frames (not while STOPPED).
@@ -503,6 +603,12 @@ impl SimNode for SimCia402Drive {
         }
         self.flush(out);
         let id = frame.id();
+        if let Some((node, _)) = self.consumer
+            && id == HEARTBEAT_BASE + u32::from(node)
+            && frame.len() == 1
+        {
+            self.consumer_last = Some(self.now);
+        }
         if id == NMT_ID {
             if let Ok(nmt) = Nmt::decode(frame)
                 && nmt.node.is_none_or(|n| n == self.node)
@@ -519,10 +625,12 @@ impl SimNode for SimCia402Drive {
     }
 
     fn tick(&mut self, now: f64, out: &mut Vec<CanFrame>) {
+        self.now = now;
         if self.silent {
             self.emcy_outbox.clear();
             return;
         }
+        self.watch_consumer(now);
         self.flush(out);
         if self.heartbeat_ms == 0 {
             return;
@@ -572,6 +680,22 @@ impl SimServo for SimCia402Drive {
 
     fn set_silent(&mut self, silent: bool) {
         self.silent = silent;
+    }
+
+    fn is_enabled(&self) -> bool {
+        self.state == DriveState::OperationEnabled
+    }
+
+    fn heartbeat_loss(&self) -> Option<(f64, f64)> {
+        self.consumer_lost.map(|l| (l.last_heard, l.detected))
+    }
+
+    fn state_name(&self) -> String {
+        if self.state.is_fault() {
+            format!("{} {:#06x}", self.state, self.error_code)
+        } else {
+            self.state.to_string()
+        }
     }
 
     /// Goes to FAULT (through an instantaneous FAULT REACTION ACTIVE) and sends an EMCY with

@@ -33,6 +33,16 @@ pub trait SimServo: SimNode {
     fn set_feedback(&mut self, position: f64, speed: f64, current: f64);
     /// Fault injection: a silent device answers nothing and sends no heartbeat.
     fn set_silent(&mut self, silent: bool);
+    /// Whether the drive follows targets with the motor powered (CiA 402 OPERATION ENABLED;
+    /// SCA powered in a position mode).
+    fn is_enabled(&self) -> bool;
+    /// The device's state, as its protocol names it (for reports).
+    fn state_name(&self) -> String;
+    /// The latest heartbeat consumer timeout, if the device has a consumer and it timed out:
+    /// (last heartbeat heard, timeout detected), simulated time, s.
+    fn heartbeat_loss(&self) -> Option<(f64, f64)> {
+        None
+    }
     /// Fault injection: raises the device's alarm or fault (an SCA alarm word, a CiA 402
     /// EMCY error code); the drive disables itself as the real one would.
     fn raise_fault(&mut self, code: u32);
@@ -46,4 +56,6 @@ pub trait SimImu: SimNode {
     fn set_sample(&mut self, time: f64, sample: &ImuSample);
     /// Fault injection: a silent IMU sends nothing.
     fn set_silent(&mut self, silent: bool);
+    /// Fault injection: an Error message with `code`, sent at the next tick.
+    fn queue_error(&mut self, code: u8);
 }

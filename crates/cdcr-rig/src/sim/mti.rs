@@ -168,6 +168,10 @@ impl SimImu for SimMti {
         self.pending = Some((time, *sample));
     }
 
+    fn queue_error(&mut self, code: u8) {
+        SimMti::queue_error(self, code);
+    }
+
     fn set_silent(&mut self, silent: bool) {
         self.silent = silent;
     }

@@ -22,11 +22,67 @@ use cdcr_core::plant::{Plant, PlantConfig, SimulatedPlant};
 use super::{SimImu, SimNode, SimServo};
 use crate::bus::VirtualBus;
 use crate::error::RigError;
+use crate::frame::CanFrame;
 use crate::servo::Spool;
 
 struct Servo {
     device: Arc<Mutex<dyn SimServo>>,
+    delay: Arc<Mutex<Delayed>>,
     spool: Spool,
+}
+
+/// A device's replies held back for a while (fault injection: a slow device): the node the bus
+/// sees, in front of the device.
+struct Delayed {
+    device: Arc<Mutex<dyn SimServo>>,
+    delay: f64,
+    now: f64,
+    held: std::collections::VecDeque<(f64, CanFrame)>,
+}
+
+impl SimNode for Delayed {
+    fn on_frame(&mut self, frame: &CanFrame, out: &mut Vec<CanFrame>) {
+        let mut replies = Vec::new();
+        self.device
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .on_frame(frame, &mut replies);
+        if self.delay > 0.0 {
+            let due = self.now + self.delay;
+            self.held.extend(replies.into_iter().map(|f| (due, f)));
+        } else {
+            out.extend(replies);
+        }
+    }
+
+    fn tick(&mut self, now: f64, out: &mut Vec<CanFrame>) {
+        self.now = now;
+        let mut frames = Vec::new();
+        self.device
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .tick(now, &mut frames);
+        if self.delay > 0.0 {
+            let due = now + self.delay;
+            self.held.extend(frames.into_iter().map(|f| (due, f)));
+        } else {
+            out.extend(frames);
+        }
+        while self.held.front().is_some_and(|(due, _)| *due <= now) {
+            if let Some((_, frame)) = self.held.pop_front() {
+                out.push(frame);
+            }
+        }
+    }
+}
+
+/// What a simulated servo reports of itself.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ServoState {
+    /// Following targets with the motor powered.
+    pub enabled: bool,
+    /// The state as the protocol names it.
+    pub state: String,
 }
 
 /// Four simulated servos and an IMU on a virtual bus, moved by the plant.
@@ -89,10 +145,18 @@ impl SimRig {
         }
         spool.validate()?;
         let device = Arc::new(Mutex::new(servo));
-        let node: Arc<Mutex<dyn SimNode>> = device.clone();
+        let dynamic: Arc<Mutex<dyn SimServo>> = device.clone();
+        let delay = Arc::new(Mutex::new(Delayed {
+            device: dynamic.clone(),
+            delay: 0.0,
+            now: 0.0,
+            held: std::collections::VecDeque::new(),
+        }));
+        let node: Arc<Mutex<dyn SimNode>> = delay.clone();
         self.bus.attach(node);
         self.servos.push(Servo {
-            device: device.clone(),
+            device: dynamic,
+            delay,
             spool,
         });
         Ok(device)
@@ -105,6 +169,73 @@ impl SimRig {
         self.imu_bus.attach(node);
         self.imu = Some(device.clone());
         device
+    }
+
+    /// The number of servos attached.
+    #[must_use]
+    pub fn servo_count(&self) -> usize {
+        self.servos.len()
+    }
+
+    /// Servo `i` (0-based, cable `i + 1`), for fault injection.
+    #[must_use]
+    pub fn servo(&self, i: usize) -> Option<Arc<Mutex<dyn SimServo>>> {
+        self.servos.get(i).map(|s| Arc::clone(&s.device))
+    }
+
+    /// Fault injection: servo `i` answers `delay` late (zero: at once again). Frames held when
+    /// the delay is lifted still come out at their time.
+    pub fn set_servo_delay(&self, i: usize, delay: Duration) {
+        if let Some(s) = self.servos.get(i) {
+            s.delay.lock().unwrap_or_else(PoisonError::into_inner).delay = delay.as_secs_f64();
+        }
+    }
+
+    /// Fault injection: the IMU silent, or talking again.
+    pub fn set_imu_silent(&self, silent: bool) {
+        if let Some(imu) = &self.imu {
+            imu.lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .set_silent(silent);
+        }
+    }
+
+    /// Fault injection: the IMU sends an Error message with `code`.
+    pub fn imu_error(&self, code: u8) {
+        if let Some(imu) = &self.imu {
+            imu.lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .queue_error(code);
+        }
+    }
+
+    /// Each servo's latest heartbeat consumer timeout (last heard, detected), simulated time.
+    #[must_use]
+    pub fn heartbeat_losses(&self) -> Vec<Option<(f64, f64)>> {
+        self.servos
+            .iter()
+            .map(|s| {
+                s.device
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .heartbeat_loss()
+            })
+            .collect()
+    }
+
+    /// What each servo reports of itself.
+    #[must_use]
+    pub fn servo_states(&self) -> Vec<ServoState> {
+        self.servos
+            .iter()
+            .map(|s| {
+                let d = s.device.lock().unwrap_or_else(PoisonError::into_inner);
+                ServoState {
+                    enabled: d.is_enabled(),
+                    state: d.state_name(),
+                }
+            })
+            .collect()
     }
 
     /// The bus the servos are on.

@@ -238,6 +238,23 @@ impl SimServo for SimScaServo {
         self.silent = silent;
     }
 
+    fn is_enabled(&self) -> bool {
+        self.following()
+    }
+
+    fn state_name(&self) -> String {
+        let power = if self.enabled { "powered" } else { "off" };
+        if self.alarms == 0 {
+            format!("{power}, mode {}", self.mode.byte())
+        } else {
+            format!(
+                "{power}, mode {}, alarm {:#06x}",
+                self.mode.byte(),
+                self.alarms
+            )
+        }
+    }
+
     /// Latches the alarm bits `code` (low 16 bits) and powers the motor off.
     fn raise_fault(&mut self, code: u32) {
         self.alarms |= u16::try_from(code & 0xFFFF).unwrap_or(u16::MAX);
