@@ -1,27 +1,39 @@
 //! The control loop: one `std::thread` that owns the rig and ticks at the running experiment's
 //! period (or the idle period), away from the async runtime so a busy network never delays a
-//! control step.
+//! control step, and a planner thread beside it that runs the controller, so a slow controller
+//! never delays a stop.
 //!
-//! Each tick: sample the rig; then, by mode, hold (`idle`), move towards a jog target at
-//! bounded rates, or take one experiment step (reference window → controller → safety check →
-//! `apply`); then publish the tick's telemetry and log the step. Between ticks the thread waits
-//! on its command queue, so a command (an e-stop above all) is handled the moment it arrives,
-//! not at the next tick; the last [`ControlConfig::spin`] before a deadline is spent spinning,
-//! for a punctual wake-up.
+//! Everything the loop is told arrives in one inbox ([`Input`]): the clients' commands through
+//! the hub, and the planner's answers. Between ticks the thread waits on the inbox, handling a
+//! command (an e-stop above all) the moment it arrives, and services the rig every
+//! [`ControlConfig::service_interval`] (heartbeats, faults, stops in progress); the last
+//! [`ControlConfig::spin`] before a deadline is spent spinning, for a punctual wake-up. Each
+//! tick first reads whatever waits in the inbox, whatever happened before (a late tick too),
+//! then samples the rig and, by mode, holds, moves towards a jog target at bounded rates, or
+//! takes one experiment step, then publishes the tick's telemetry, always, fault or not.
 //!
-//! Motion stops by itself when the operator's [`Watchdog`] runs out,
-//! and any rig error or failed check stops the rig (and e-stops it if the stop fails too).
+//! An experiment step is the rig crate's loop ([`RigRun`]) split around the planner thread:
+//! [`RigRun::observe`] here, [`Planner::plan`] there, the [`SafetyPolicy`] here, then
+//! [`RigRun::apply`]. The loop waits for the plan until [`PLAN_SHARE`] of the period, still
+//! handling commands; a plan not ready by then is a late tick (the rig holds), and
+//! [`ControlConfig::max_late_ticks`] late ticks in a row end the run with an `overrun` fault.
+//! Before a run starts, its controller is measured on the planner thread for
+//! [`ControlConfig::admission_steps`] steps; a step slower than
+//! [`ControlConfig::admission_share`] of the period refuses the run.
+//!
+//! Faults: a device fault (the rig stops every drive by itself, [`RigEvent::Fault`]) latches the
+//! e-stop, in every mode. A failed check or controller ends a run with a controlled stop. Motion
+//! stops by itself when the operator's [`Watchdog`] runs out.
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use cdcr_core::controller::TrackingController;
-use cdcr_core::experiment::{ExperimentConfig, tracking_error};
-use cdcr_core::trajectory::ReferenceTrajectory;
-use cdcr_rig::rig::{Rig, RigSample};
+use cdcr_core::experiment::{ExperimentConfig, Plan, Planner, tracking_error};
+use cdcr_rig::rig::{DeviceFault, Rig, RigEvent, RigSample};
+use cdcr_rig::run::{Observation, RigRun};
 use tokio::sync::{oneshot, watch};
 
 use crate::lease::ClientId;
@@ -31,6 +43,9 @@ use crate::protocol::{
 };
 use crate::runlog::{LogEntry, RunLogWriter, SampleRow, unix_now};
 use crate::safety::{SafetyError, SafetyPolicy, Watchdog};
+
+/// The share of the period the loop waits for the step's plan; what is left is for sending it.
+pub const PLAN_SHARE: f64 = 0.7;
 
 /// How the loop runs.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -43,6 +58,27 @@ pub struct ControlConfig {
     /// work on the machine cannot delay a tick; `None` keeps the normal scheduler. Needs root
     /// or `CAP_SYS_NICE` (or an `rtprio` limit); if refused, the loop runs normally and says so.
     pub realtime_priority: Option<u8>,
+    /// Ticks in a row whose step was not planned in time after which a run stops with an
+    /// `overrun` fault. Default 3.
+    pub max_late_ticks: u32,
+    /// The share of the period one controller step may take, measured on the planner thread
+    /// before a run is accepted. Default 0.5.
+    pub admission_share: f64,
+    /// Controller steps measured before a run is accepted. Default 5.
+    pub admission_steps: usize,
+    /// The share of the period one call to the rig may wait on its devices. Default 0.2.
+    pub io_share: f64,
+    /// How often the rig is serviced between ticks (heartbeats, faults, stops in progress).
+    /// Default 5 ms.
+    pub service_interval: Duration,
+    /// Attempts to enable the rig at start-up when it times out, before the e-stop latches.
+    /// Default 3.
+    pub enable_attempts: u32,
+    /// For fault-injection tests only: every step the planner plans for a run (not the
+    /// admission's) takes at least this long, so that a run passes the admission check and
+    /// then overruns.
+    #[doc(hidden)]
+    pub test_slow_step: Option<Duration>,
 }
 
 impl Default for ControlConfig {
@@ -51,6 +87,13 @@ impl Default for ControlConfig {
             idle_period: 0.02,
             spin: Duration::from_micros(200),
             realtime_priority: None,
+            max_late_ticks: 3,
+            admission_share: 0.5,
+            admission_steps: 5,
+            io_share: 0.2,
+            service_interval: Duration::from_millis(5),
+            enable_attempts: 3,
+            test_slow_step: None,
         }
     }
 }
@@ -111,6 +154,15 @@ impl ControlCommand {
     fn is_motion(&self) -> bool {
         matches!(self, ControlCommand::Start(_) | ControlCommand::Jog { .. })
     }
+
+    /// Whether the command stops something: the rig's long calls give up for it.
+    #[must_use]
+    pub fn is_stop(&self) -> bool {
+        matches!(
+            self,
+            ControlCommand::Stop { .. } | ControlCommand::EStop { .. } | ControlCommand::Shutdown
+        )
+    }
 }
 
 /// A successful command's outcome.
@@ -127,8 +179,8 @@ pub enum ControlReply {
 #[non_exhaustive]
 pub enum ControlError {
     /// The e-stop is latched.
-    #[error("the e-stop is latched: reset it first")]
-    EstopLatched,
+    #[error("the e-stop is latched: reset it first ({0})")]
+    EstopLatched(String),
     /// A check against the rig's limits failed.
     #[error(transparent)]
     Safety(#[from] SafetyError),
@@ -144,9 +196,25 @@ pub enum ControlError {
     /// The operator's heartbeat has run out.
     #[error("no live operator (heartbeat missing)")]
     NoOperator,
-    /// A run is in progress.
+    /// A run is in progress, or being admitted.
     #[error("an experiment is running: stop it first")]
     Running,
+    /// The experiment's controller step does not fit its period on this machine.
+    #[error(
+        "the controller's step took {measured_ms:.1} ms on this machine, more than \
+         {budget_ms:.1} ms ({share:.0} % of the {period_ms:.1} ms period): choose a longer \
+         period or a smaller budget"
+    )]
+    TooSlow {
+        /// The slowest of the measured steps, ms.
+        measured_ms: f64,
+        /// What a step may take, ms.
+        budget_ms: f64,
+        /// The share of the period that is, %.
+        share: f64,
+        /// The period, ms.
+        period_ms: f64,
+    },
     /// The loop has stopped.
     #[error("the control loop has stopped")]
     ShuttingDown,
@@ -157,12 +225,13 @@ impl ControlError {
     #[must_use]
     pub fn code(&self) -> ErrorCode {
         match self {
-            ControlError::EstopLatched => ErrorCode::EstopLatched,
+            ControlError::EstopLatched(_) => ErrorCode::EstopLatched,
             ControlError::Safety(_) => ErrorCode::OutOfRange,
             ControlError::Config(_) => ErrorCode::InvalidConfig,
             ControlError::Rig(_) => ErrorCode::Rig,
             ControlError::LeaseChanged | ControlError::NoOperator => ErrorCode::NotOperator,
             ControlError::Running => ErrorCode::Busy,
+            ControlError::TooSlow { .. } => ErrorCode::TooSlow,
             ControlError::ShuttingDown => ErrorCode::ShuttingDown,
         }
     }
@@ -181,6 +250,27 @@ pub struct ControlRequest {
     pub reply: Option<oneshot::Sender<Result<ControlReply, ControlError>>>,
 }
 
+/// What the loop's inbox holds.
+#[derive(Debug)]
+pub enum Input {
+    /// A client's command, through the hub.
+    Command(ControlRequest),
+    /// The planner's plan for a step.
+    Planned {
+        /// The request it answers.
+        request: u64,
+        /// The plan, or the controller's error.
+        result: Result<Plan, String>,
+    },
+    /// The planner's measure of a run's controller before it starts.
+    Admitted {
+        /// The request it answers.
+        request: u64,
+        /// The slowest measured step, s, or why the controller could not be built.
+        result: Result<f64, String>,
+    },
+}
+
 /// What the loop and the connection handlers share.
 #[derive(Debug)]
 pub struct ControlShared {
@@ -190,6 +280,12 @@ pub struct ControlShared {
     pub lease_generation: AtomicU64,
     /// Whether the e-stop is latched (kept by the loop).
     pub estop_latched: AtomicBool,
+    /// Set by the hub when a stop is on its way: the rig's long calls give up for it.
+    pub interrupt: Arc<AtomicBool>,
+    /// Why the e-stop is latched, if it is.
+    pub estop_reason: Mutex<Option<String>>,
+    /// What the rig's start-up found (optional objects, watchdogs, retries).
+    pub notes: Mutex<Vec<String>>,
 }
 
 impl ControlShared {
@@ -200,21 +296,61 @@ impl ControlShared {
             watchdog: Watchdog::new(timeout),
             lease_generation: AtomicU64::new(0),
             estop_latched: AtomicBool::new(false),
+            interrupt: Arc::new(AtomicBool::new(false)),
+            estop_reason: Mutex::new(None),
+            notes: Mutex::new(Vec::new()),
         }
+    }
+
+    /// Why the e-stop is latched.
+    #[must_use]
+    pub fn estop_reason(&self) -> Option<String> {
+        self.estop_reason
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+
+    /// The rig's notes.
+    #[must_use]
+    pub fn notes(&self) -> Vec<String> {
+        self.notes
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+
+    fn set_estop_reason(&self, reason: Option<String>) {
+        *self
+            .estop_reason
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = reason;
     }
 }
 
 /// The running loop, from outside.
 #[derive(Debug)]
 pub struct ControlHandle {
-    /// Commands in.
-    pub commands: Sender<ControlRequest>,
+    /// The inbox (commands go in as [`Input::Command`]).
+    pub inbox: Sender<Input>,
     /// The latest tick's telemetry.
     pub telemetry: watch::Receiver<Arc<Telemetry>>,
     /// Events out (lease-independent: run, stop, e-stop, fault, jog).
     pub events: tokio::sync::mpsc::Receiver<Event>,
     /// The thread.
     pub thread: JoinHandle<()>,
+}
+
+impl ControlHandle {
+    /// Sends a command.
+    ///
+    /// # Errors
+    /// The loop has ended.
+    pub fn send(&self, request: ControlRequest) -> Result<(), ControlError> {
+        self.inbox
+            .send(Input::Command(request))
+            .map_err(|_| ControlError::ShuttingDown)
+    }
 }
 
 /// Lateness and work-time histogram: 1 µs bins to 1 ms, 10 µs to 11 ms, 1 ms to 1 s.
@@ -318,24 +454,148 @@ impl Timing {
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// The planner thread
+
+/// What the planner thread is asked.
+enum Job {
+    /// Measure the controller of `config` for `steps` steps from `estimate`; stop early past
+    /// `limit` s.
+    Admit {
+        request: u64,
+        config: Box<ExperimentConfig>,
+        estimate: [f64; 5],
+        steps: usize,
+        limit: f64,
+    },
+    /// Build the run's planner.
+    Begin {
+        run: i64,
+        config: Box<ExperimentConfig>,
+    },
+    /// Plan step `k` of `run` from `estimate`.
+    Step {
+        request: u64,
+        run: i64,
+        k: usize,
+        estimate: [f64; 5],
+    },
+    /// The run is over.
+    End,
+}
+
+/// The planner thread: builds controllers and plans steps, answering in the loop's inbox. The
+/// controller is built here and never leaves (it is not `Send`).
+fn planner_thread(jobs: &Receiver<Job>, answers: &Sender<Input>, slow: Option<Duration>) {
+    let epoch = Instant::now();
+    let mut clock = move || epoch.elapsed().as_secs_f64();
+    let mut current: Option<(i64, Planner)> = None;
+    while let Ok(job) = jobs.recv() {
+        let answer = match job {
+            Job::Admit {
+                request,
+                config,
+                estimate,
+                steps,
+                limit,
+            } => {
+                let result =
+                    Planner::new(&config)
+                        .map_err(|e| e.to_string())
+                        .and_then(|mut planner| {
+                            let mut worst: f64 = 0.0;
+                            for k in 0..steps.min(planner.steps()) {
+                                let started = Instant::now();
+                                planner
+                                    .plan(k, &estimate, &mut clock, None)
+                                    .map_err(|e| e.to_string())?;
+                                worst = worst.max(started.elapsed().as_secs_f64());
+                                if worst > limit {
+                                    break;
+                                }
+                            }
+                            Ok(worst)
+                        });
+                Some(Input::Admitted { request, result })
+            }
+            Job::Begin { run, config } => match Planner::new(&config) {
+                Ok(planner) => {
+                    current = Some((run, planner));
+                    None
+                }
+                Err(e) => {
+                    current = None;
+                    tracing::warn!("planner for run {run}: {e}");
+                    None
+                }
+            },
+            Job::Step {
+                request,
+                run,
+                k,
+                estimate,
+            } => {
+                let started = Instant::now();
+                let result = match &mut current {
+                    Some((id, planner)) if *id == run => planner
+                        .plan(k, &estimate, &mut clock, None)
+                        .map_err(|e| e.to_string()),
+                    _ => Err(format!("no planner for run {run}")),
+                };
+                if let Some(slow) = slow
+                    && let Some(rest) = slow.checked_sub(started.elapsed())
+                {
+                    std::thread::sleep(rest);
+                }
+                Some(Input::Planned { request, result })
+            }
+            Job::End => {
+                current = None;
+                None
+            }
+        };
+        if let Some(answer) = answer
+            && answers.send(answer).is_err()
+        {
+            break;
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The loop
+
 struct RunningExperiment {
     id: i64,
-    config: ExperimentConfig,
-    reference: ReferenceTrajectory,
-    controller: Box<dyn TrackingController>,
-    k: usize,
+    run: RigRun,
     error_sum: f64,
+    /// Late ticks in a row.
+    late: u32,
+    /// The plan request of this tick.
+    request: Option<u64>,
+    ready: Option<Result<Plan, String>>,
+    last_solver: Option<SolverStatus>,
 }
 
 impl RunningExperiment {
     #[allow(clippy::cast_precision_loss)]
     fn mean_error(&self) -> f64 {
-        if self.k == 0 {
+        let k = self.run.next_step();
+        if k == 0 {
             0.0
         } else {
-            self.error_sum / self.k as f64
+            self.error_sum / k as f64
         }
     }
+}
+
+/// A run waiting for its admission measure.
+struct PendingStart {
+    request: u64,
+    config: Box<ExperimentConfig>,
+    run: RigRun,
+    generation: Option<u64>,
+    reply: Option<oneshot::Sender<Result<ControlReply, ControlError>>>,
 }
 
 enum Activity {
@@ -361,23 +621,29 @@ struct ControlLoop {
     config: ControlConfig,
     shared: Arc<ControlShared>,
     runlog: RunLogWriter,
-    commands: Receiver<ControlRequest>,
+    inbox: Receiver<Input>,
+    planner: Sender<Job>,
+    planner_thread: Option<JoinHandle<()>>,
     telemetry: watch::Sender<Arc<Telemetry>>,
     events: tokio::sync::mpsc::Sender<Event>,
     activity: Activity,
+    pending_start: Option<PendingStart>,
     period: f64,
     deadline: Instant,
     timing: Timing,
     fault: Option<String>,
     tick: u64,
     last_sample: Option<RigSample>,
+    last_service: Instant,
+    next_request: u64,
+    notes: Vec<String>,
     /// Set once the loop has stopped the rig on its way out.
     finished: bool,
 }
 
 impl Drop for ControlLoop {
     /// The last line of defence: a loop that ends without its orderly shutdown (a panic in a
-    /// controller or a driver) e-stops the rig as it unwinds.
+    /// driver) e-stops the rig as it unwinds.
     fn drop(&mut self) {
         if !self.finished {
             self.shared.estop_latched.store(true, Ordering::Release);
@@ -387,22 +653,32 @@ impl Drop for ControlLoop {
     }
 }
 
-/// Starts the loop on its own thread; it enables the rig first.
+/// Starts the loop on its own thread, and the planner on another; the loop enables the rig
+/// first.
 ///
 /// # Errors
-/// The thread could not be spawned.
+/// A thread could not be spawned.
 pub fn spawn(
-    rig: Box<dyn Rig>,
+    mut rig: Box<dyn Rig>,
     policy: SafetyPolicy,
     config: ControlConfig,
     shared: Arc<ControlShared>,
     runlog: RunLogWriter,
 ) -> std::io::Result<ControlHandle> {
-    let (commands_tx, commands_rx) = std::sync::mpsc::channel();
+    let (inbox_tx, inbox_rx) = std::sync::mpsc::channel();
+    let (jobs_tx, jobs_rx) = std::sync::mpsc::channel();
     let (telemetry_tx, telemetry_rx) = watch::channel(Arc::new(Telemetry::default()));
     let (events_tx, events_rx) = tokio::sync::mpsc::channel(1024);
     let kind = rig.kind();
-    // The loop is built on its thread: a running experiment's controller is not `Send`.
+    rig.set_interrupt(Arc::clone(&shared.interrupt));
+    rig.set_io_budget(Duration::from_secs_f64(
+        config.idle_period * config.io_share,
+    ));
+    let answers = inbox_tx.clone();
+    let slow = config.test_slow_step;
+    let planner_thread = std::thread::Builder::new()
+        .name("cdcr-planner".into())
+        .spawn(move || planner_thread(&jobs_rx, &answers, slow))?;
     let thread = std::thread::Builder::new()
         .name("cdcr-control".into())
         .spawn(move || {
@@ -425,10 +701,13 @@ pub fn spawn(
                 config,
                 shared,
                 runlog,
-                commands: commands_rx,
+                inbox: inbox_rx,
+                planner: jobs_tx,
+                planner_thread: Some(planner_thread),
                 telemetry: telemetry_tx,
                 events: events_tx,
                 activity: Activity::Idle,
+                pending_start: None,
                 deadline: Instant::now(),
                 timing: Timing {
                     late: Histogram::new(),
@@ -445,12 +724,15 @@ pub fn spawn(
                 fault: None,
                 tick: 0,
                 last_sample: None,
+                last_service: Instant::now(),
+                next_request: 0,
+                notes: Vec::new(),
                 finished: false,
             }
             .run();
         })?;
     Ok(ControlHandle {
-        commands: commands_tx,
+        inbox: inbox_tx,
         telemetry: telemetry_rx,
         events: events_rx,
         thread,
@@ -463,13 +745,7 @@ fn micros(d: Duration) -> f64 {
 
 impl ControlLoop {
     fn run(mut self) {
-        if let Err(e) = self.rig.enable() {
-            self.latch_estop(
-                None,
-                Instant::now(),
-                &format!("the rig did not enable: {e}"),
-            );
-        }
+        self.start_up();
         self.deadline = Instant::now();
         loop {
             if !self.wait_for_deadline() {
@@ -478,6 +754,10 @@ impl ControlLoop {
             let woke = Instant::now();
             let late = woke.saturating_duration_since(self.deadline);
             self.timing.last_late_us = micros(late);
+            // Whatever happened before (a late tick too): the inbox first.
+            if !self.drain_inbox() {
+                break;
+            }
             let report = self.tick();
             let done = Instant::now();
             let busy = done.saturating_duration_since(woke);
@@ -498,7 +778,55 @@ impl ControlLoop {
         self.shutdown();
     }
 
-    /// Waits for the deadline, handling commands as they come; false when told to end.
+    /// Enables the rig, trying again after a timeout; on failure the e-stop latches with the
+    /// reason.
+    fn start_up(&mut self) {
+        let attempts = self.config.enable_attempts.max(1);
+        let mut failure = None;
+        for attempt in 1..=attempts {
+            match self.rig.enable() {
+                Ok(()) => {
+                    failure = None;
+                    if attempt > 1 {
+                        self.notes.push(format!(
+                            "the rig enabled at attempt {attempt} of {attempts}"
+                        ));
+                    }
+                    break;
+                }
+                Err(e) => {
+                    let transient = matches!(e, cdcr_rig::RigError::Timeout { .. });
+                    tracing::warn!("enable attempt {attempt} of {attempts}: {e}");
+                    failure = Some((e, attempt));
+                    if !transient || self.shared.interrupt.load(Ordering::Acquire) {
+                        break;
+                    }
+                    self.rig.service().ok();
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+            }
+        }
+        self.notes.extend(self.rig.notes());
+        *self
+            .shared
+            .notes
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = self.notes.clone();
+        for note in &self.notes {
+            self.runlog.event("note", note.clone());
+        }
+        if let Some((e, attempt)) = failure {
+            self.latch_estop(
+                None,
+                Instant::now(),
+                &format!("the rig did not enable: {e} (attempt {attempt} of {attempts})"),
+            );
+        }
+        self.take_rig_events();
+    }
+
+    /// Waits for the deadline, handling inputs as they come and servicing the rig; false when
+    /// told to end.
     fn wait_for_deadline(&mut self) -> bool {
         loop {
             let now = Instant::now();
@@ -509,13 +837,17 @@ impl ControlLoop {
             if now >= wake {
                 break;
             }
-            match self.commands.recv_timeout(wake - now) {
-                Ok(request) => {
-                    if !self.handle(request) {
+            if now.duration_since(self.last_service) >= self.config.service_interval {
+                self.service();
+            }
+            let wait = (wake - now).min(self.config.service_interval);
+            match self.inbox.recv_timeout(wait) {
+                Ok(input) => {
+                    if !self.handle_input(input) {
                         return false;
                     }
                 }
-                Err(RecvTimeoutError::Timeout) => break,
+                Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => return false,
             }
         }
@@ -525,10 +857,60 @@ impl ControlLoop {
         true
     }
 
+    /// Handles everything in the inbox now; false when told to end.
+    fn drain_inbox(&mut self) -> bool {
+        self.shared.interrupt.store(false, Ordering::Release);
+        loop {
+            match self.inbox.try_recv() {
+                Ok(input) => {
+                    if !self.handle_input(input) {
+                        return false;
+                    }
+                }
+                Err(TryRecvError::Empty) => return true,
+                Err(TryRecvError::Disconnected) => return false,
+            }
+        }
+    }
+
+    fn service(&mut self) {
+        self.last_service = Instant::now();
+        if let Err(e) = self.rig.service() {
+            tracing::warn!("rig service: {e}");
+        }
+        self.take_rig_events();
+    }
+
     fn emit(&self, event: Event) {
         // The control loop never blocks on the network side: a full queue drops the event
         // (it is in the run log too).
         let _ = self.events.try_send(event);
+    }
+
+    /// Handles one input; false for shutdown.
+    fn handle_input(&mut self, input: Input) -> bool {
+        match input {
+            Input::Command(request) => self.handle(request),
+            Input::Planned { request, result } => {
+                if let Activity::Experiment(run) = &mut self.activity
+                    && run.request == Some(request)
+                {
+                    run.ready = Some(result);
+                }
+                true
+            }
+            Input::Admitted { request, result } => {
+                if self
+                    .pending_start
+                    .as_ref()
+                    .is_some_and(|p| p.request == request)
+                    && let Some(pending) = self.pending_start.take()
+                {
+                    self.admit(pending, result);
+                }
+                true
+            }
+        }
     }
 
     /// Handles one command; false for shutdown.
@@ -539,12 +921,45 @@ impl ControlLoop {
             received,
             reply,
         } = request;
-        let shutdown = matches!(command, ControlCommand::Shutdown);
+        if matches!(command, ControlCommand::Shutdown) {
+            self.shutdown();
+            if let Some(reply) = reply {
+                let _ = reply.send(Ok(ControlReply::Done));
+            }
+            return false;
+        }
+        if let ControlCommand::Start(config) = command {
+            // Answered once the controller is measured.
+            if let Err(e) = self.start(config, generation, reply) {
+                tracing::debug!("start refused: {e}");
+            }
+            return true;
+        }
         let outcome = self.execute(command, generation, received);
         if let Some(reply) = reply {
             let _ = reply.send(outcome);
         }
-        !shutdown
+        true
+    }
+
+    fn check_motion(&self, generation: Option<u64>) -> Result<(), ControlError> {
+        if self.shared.estop_latched.load(Ordering::Acquire) {
+            return Err(ControlError::EstopLatched(
+                self.shared
+                    .estop_reason()
+                    .unwrap_or_else(|| "latched".into()),
+            ));
+        }
+        if generation != Some(self.shared.lease_generation.load(Ordering::Acquire)) {
+            return Err(ControlError::LeaseChanged);
+        }
+        if !self.shared.watchdog.alive(Instant::now()) {
+            return Err(ControlError::NoOperator);
+        }
+        if matches!(self.activity, Activity::Experiment(_)) || self.pending_start.is_some() {
+            return Err(ControlError::Running);
+        }
+        Ok(())
     }
 
     fn execute(
@@ -554,30 +969,24 @@ impl ControlLoop {
         received: Instant,
     ) -> Result<ControlReply, ControlError> {
         if command.is_motion() {
-            if self.shared.estop_latched.load(Ordering::Acquire) {
-                return Err(ControlError::EstopLatched);
-            }
-            if generation != Some(self.shared.lease_generation.load(Ordering::Acquire)) {
-                return Err(ControlError::LeaseChanged);
-            }
-            if !self.shared.watchdog.alive(Instant::now()) {
-                return Err(ControlError::NoOperator);
-            }
-            if matches!(self.activity, Activity::Experiment(_)) {
-                return Err(ControlError::Running);
-            }
+            self.check_motion(generation)?;
         }
         match command {
-            ControlCommand::Start(config) => self.start(*config),
+            ControlCommand::Start(_) | ControlCommand::Shutdown => Ok(ControlReply::Done),
             ControlCommand::Jog { theta, alpha } => {
                 self.policy.check_jog(theta, alpha)?;
-                let from = self
-                    .rig
-                    .sample()
-                    .map_err(|e| ControlError::Rig(e.to_string()))?;
+                let from = match &self.last_sample {
+                    Some(s) => s.estimate,
+                    None => {
+                        self.rig
+                            .sample()
+                            .map_err(|e| ControlError::Rig(e.to_string()))?
+                            .estimate
+                    }
+                };
                 let travel = [
-                    (theta - from.estimate[3]).abs() / self.policy.jog_rate[0],
-                    cdcr_core::kinematics::wrap_angle(alpha - from.estimate[4]).abs()
+                    (theta - from[3]).abs() / self.policy.jog_rate[0],
+                    cdcr_core::kinematics::wrap_angle(alpha - from[4]).abs()
                         / self.policy.jog_rate[1],
                 ];
                 let allowed = Duration::from_secs_f64(travel[0].max(travel[1]) + 5.0);
@@ -593,6 +1002,7 @@ impl ControlLoop {
                 Ok(ControlReply::Done)
             }
             ControlCommand::Stop { reason } => {
+                self.refuse_pending(ControlError::Running);
                 self.controlled_stop(&reason, "stopped");
                 Ok(ControlReply::Done)
             }
@@ -608,23 +1018,116 @@ impl ControlLoop {
                     .enable()
                     .map_err(|e| ControlError::Rig(e.to_string()))?;
                 self.shared.estop_latched.store(false, Ordering::Release);
+                self.shared.set_estop_reason(None);
                 self.fault = None;
                 self.runlog
                     .event("estop_reset", format!("by client {by:?}"));
                 self.emit(Event::EstopReset { by });
                 Ok(ControlReply::Done)
             }
-            ControlCommand::Shutdown => Ok(ControlReply::Done),
         }
     }
 
-    fn start(&mut self, config: ExperimentConfig) -> Result<ControlReply, ControlError> {
-        let (reference, controller) = config
-            .reference_and_controller()
-            .map_err(|e| ControlError::Config(e.to_string()))?;
-        self.policy.check_experiment(&config, &reference)?;
+    fn next_request(&mut self) -> u64 {
+        self.next_request += 1;
+        self.next_request
+    }
+
+    /// Checks a run and sends its controller to be measured; the client is answered when the
+    /// measure is back ([`admit`](Self::admit)).
+    fn start(
+        &mut self,
+        config: Box<ExperimentConfig>,
+        generation: Option<u64>,
+        reply: Option<oneshot::Sender<Result<ControlReply, ControlError>>>,
+    ) -> Result<(), ControlError> {
+        let refuse = |reply: Option<oneshot::Sender<_>>, e: ControlError| {
+            if let Some(reply) = reply {
+                let _ = reply.send(Err(e.clone()));
+            }
+            Err(e)
+        };
+        if let Err(e) = self.check_motion(generation) {
+            return refuse(reply, e);
+        }
+        let run = match RigRun::new((*config).clone()) {
+            Ok(run) => run,
+            Err(e) => return refuse(reply, ControlError::Config(e.to_string())),
+        };
+        if let Err(e) = self.policy.check_experiment(&config, run.reference()) {
+            return refuse(reply, e.into());
+        }
+        let estimate = self.last_sample.as_ref().map_or([0.0; 5], |s| s.estimate);
+        let request = self.next_request();
+        let job = Job::Admit {
+            request,
+            config: config.clone(),
+            estimate,
+            steps: self.config.admission_steps.max(1),
+            limit: config.period * self.config.admission_share,
+        };
+        if self.planner.send(job).is_err() {
+            return refuse(reply, ControlError::ShuttingDown);
+        }
+        self.pending_start = Some(PendingStart {
+            request,
+            config,
+            run,
+            generation,
+            reply,
+        });
+        Ok(())
+    }
+
+    fn refuse_pending(&mut self, error: ControlError) {
+        if let Some(pending) = self.pending_start.take()
+            && let Some(reply) = pending.reply
+        {
+            let _ = reply.send(Err(error));
+        }
+    }
+
+    /// The measure is back: the run starts, or is refused.
+    fn admit(&mut self, pending: PendingStart, measured: Result<f64, String>) {
+        let PendingStart {
+            config,
+            run,
+            generation,
+            reply,
+            ..
+        } = pending;
+        let period = config.period;
+        let outcome = match measured {
+            Err(e) => Err(ControlError::Config(e)),
+            Ok(worst) if worst > period * self.config.admission_share => {
+                Err(ControlError::TooSlow {
+                    measured_ms: worst * 1e3,
+                    budget_ms: period * self.config.admission_share * 1e3,
+                    share: self.config.admission_share * 100.0,
+                    period_ms: period * 1e3,
+                })
+            }
+            // Things may have changed while the controller was measured.
+            Ok(_) => self
+                .check_motion(generation)
+                .map(|()| self.begin_run(config, run)),
+        };
+        if let Err(e) = &outcome {
+            self.runlog.event("start_refused", e.to_string());
+        }
+        if let Some(reply) = reply {
+            let _ = reply.send(outcome);
+        }
+    }
+
+    fn begin_run(&mut self, config: Box<ExperimentConfig>, run: RigRun) -> ControlReply {
         let id = self.runlog.next_run_id();
-        let steps = reference.steps() as u64;
+        let steps = run.steps() as u64;
+        let _ = self.planner.send(Job::Begin {
+            run: id,
+            config: config.clone(),
+        });
+        let config = *config;
         self.runlog.send(LogEntry::RunStarted {
             id,
             config: serde_json::to_string(&config).unwrap_or_default(),
@@ -644,23 +1147,31 @@ impl ControlLoop {
             period_s: config.period,
             config: serde_json::to_value(&config).unwrap_or_default(),
         });
-        self.period = config.period;
+        self.set_period(config.period);
         self.deadline = Instant::now();
         self.fault = None;
         self.activity = Activity::Experiment(Box::new(RunningExperiment {
             id,
-            config,
-            reference,
-            controller,
-            k: 0,
+            run,
             error_sum: 0.0,
+            late: 0,
+            request: None,
+            ready: None,
+            last_solver: None,
         }));
-        Ok(ControlReply::RunStarted(id))
+        ControlReply::RunStarted(id)
+    }
+
+    fn set_period(&mut self, period: f64) {
+        self.period = period;
+        self.rig
+            .set_io_budget(Duration::from_secs_f64(period * self.config.io_share));
     }
 
     /// Ends a run in progress with `status`.
     fn end_run(&mut self, status: &str) {
         if let Activity::Experiment(run) = std::mem::replace(&mut self.activity, Activity::Idle) {
+            let _ = self.planner.send(Job::End);
             let mean = run.mean_error();
             self.runlog.send(LogEntry::RunFinished {
                 id: run.id,
@@ -672,10 +1183,10 @@ impl ControlLoop {
             self.emit(Event::RunFinished {
                 run: run.id,
                 status: status.to_owned(),
-                steps: run.k as u64,
+                steps: run.run.next_step() as u64,
                 mean_error_cm: mean,
             });
-            self.period = self.config.idle_period;
+            self.set_period(self.config.idle_period);
         }
         self.activity = Activity::Idle;
     }
@@ -700,15 +1211,22 @@ impl ControlLoop {
                 &format!("the controlled stop failed: {e}"),
             );
         }
+        self.take_rig_events();
     }
 
     fn latch_estop(&mut self, by: Option<ClientId>, received: Instant, reason: &str) {
         let result = self.rig.estop();
         let latency = micros(received.elapsed());
         self.shared.estop_latched.store(true, Ordering::Release);
+        let why = match by {
+            Some(client) => format!("{reason} by client {client}"),
+            None => reason.to_owned(),
+        };
+        self.shared.set_estop_reason(Some(why));
+        self.refuse_pending(ControlError::EstopLatched(reason.to_owned()));
         self.end_run("estopped");
         let detail = match &result {
-            Ok(()) => format!("{reason} (client {by:?}), {latency:.0} µs"),
+            Ok(()) => format!("{reason} (client {by:?}), stops sent in {latency:.0} µs"),
             Err(e) => format!("{reason} (client {by:?}): an actuator did not answer: {e}"),
         };
         self.runlog.event("estop", detail);
@@ -720,18 +1238,13 @@ impl ControlLoop {
         if let Err(e) = result {
             self.fault(format!("e-stop: {e}"));
         }
+        self.take_rig_events();
     }
 
-    /// A failure: the rig is stopped and the reason kept for telemetry.
+    /// A failure that is not a device's: the rig is stopped (a run ends as `fault`) and the
+    /// reason kept for telemetry.
     fn fault(&mut self, reason: String) {
-        if self.fault.as_deref() != Some(reason.as_str()) {
-            tracing::warn!("control loop fault: {reason}");
-            self.runlog.event("fault", reason.clone());
-            self.emit(Event::Fault {
-                reason: reason.clone(),
-            });
-            self.fault = Some(reason);
-        }
+        self.report_fault(&reason, None);
         if matches!(self.activity, Activity::Idle) {
             return;
         }
@@ -746,15 +1259,61 @@ impl ControlLoop {
         }
     }
 
+    fn report_fault(&mut self, reason: &str, device: Option<&DeviceFault>) {
+        if self.fault.as_deref() == Some(reason) {
+            return;
+        }
+        tracing::warn!("control loop fault: {reason}");
+        self.runlog.event("fault", reason.to_owned());
+        self.emit(Event::Fault {
+            reason: reason.to_owned(),
+            device: device.map(|d| d.device.clone()),
+            kind: device.map(|d| d.kind),
+            at_unix_s: Some(unix_now()),
+        });
+        self.fault = Some(reason.to_owned());
+    }
+
+    /// What the rig reported: a device fault latches the e-stop (the rig has already stopped
+    /// every drive); a finished stop is logged and announced.
+    fn take_rig_events(&mut self) {
+        while let Some(event) = self.rig.poll_event() {
+            match event {
+                RigEvent::Fault(f) => {
+                    let reason = format!("{} ({:?}): {}", f.device, f.kind, f.detail);
+                    self.report_fault(&reason, Some(&f));
+                    if !self.shared.estop_latched.load(Ordering::Acquire) {
+                        self.shared.estop_latched.store(true, Ordering::Release);
+                        self.shared
+                            .set_estop_reason(Some(format!("device fault: {reason}")));
+                        self.runlog
+                            .event("estop", format!("device fault: {reason}"));
+                    }
+                    self.refuse_pending(ControlError::EstopLatched(reason.clone()));
+                    self.end_run("fault");
+                }
+                RigEvent::Stopped(report) => {
+                    let detail = serde_json::to_string(&report).unwrap_or_default();
+                    self.runlog.event("stop_report", detail);
+                    self.emit(Event::StopReport {
+                        report,
+                        at_unix_s: unix_now(),
+                    });
+                }
+            }
+        }
+    }
+
     fn tick(&mut self) -> TickReport {
         let sample = match self.rig.sample() {
             Ok(s) => s,
             Err(e) => {
                 self.fault(format!("rig sample: {e}"));
-                let _ = self.rig.idle(self.period);
+                self.take_rig_events();
                 return TickReport::default();
             }
         };
+        self.take_rig_events();
         let moving = !matches!(self.activity, Activity::Idle);
         if moving && !self.shared.watchdog.alive(Instant::now()) {
             self.controlled_stop("heartbeat_timeout", "stopped");
@@ -762,15 +1321,11 @@ impl ControlLoop {
             self.fault(format!("rig state: {e}"));
         }
         let report = match &self.activity {
-            Activity::Idle => {
-                if let Err(e) = self.rig.idle(self.period) {
-                    self.fault(format!("rig idle: {e}"));
-                }
-                TickReport::default()
-            }
+            Activity::Idle => TickReport::default(),
             Activity::Jog { .. } => self.jog_tick(&sample),
             Activity::Experiment(_) => self.experiment_tick(&sample),
         };
+        self.take_rig_events();
         self.last_sample = Some(sample);
         report
     }
@@ -815,69 +1370,157 @@ impl ControlLoop {
         }
     }
 
+    /// Waits for the plan of request `request` until `until`, still handling the inbox and
+    /// servicing the rig. `None` if it is not there in time or the run ended meanwhile.
+    fn await_plan(&mut self, request: u64, until: Instant) -> Option<Result<Plan, String>> {
+        loop {
+            match &mut self.activity {
+                Activity::Experiment(run) if run.request == Some(request) => {
+                    if let Some(plan) = run.ready.take() {
+                        return Some(plan);
+                    }
+                }
+                _ => return None,
+            }
+            let now = Instant::now();
+            if now >= until {
+                return None;
+            }
+            if now.duration_since(self.last_service) >= self.config.service_interval {
+                self.service();
+            }
+            let wait = (until - now).min(self.config.service_interval);
+            match self.inbox.recv_timeout(wait) {
+                Ok(input) => {
+                    if !self.handle_input(input) {
+                        // Shut down while waiting: the loop ends at its next wait.
+                        return None;
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => return None,
+            }
+        }
+    }
+
     fn experiment_tick(&mut self, sample: &RigSample) -> TickReport {
         let period = self.period;
-        let Activity::Experiment(run) = &mut self.activity else {
-            return TickReport::default();
+        let request = self.next_request();
+        let (id, observation) = {
+            let Activity::Experiment(run) = &mut self.activity else {
+                return TickReport::default();
+            };
+            let Some(observation) = run.run.observe(sample.clone()) else {
+                return TickReport::default();
+            };
+            run.request = Some(request);
+            run.ready = None;
+            (run.id, observation)
         };
-        let k = run.k;
-        let window = run.reference.window(k);
-        let reference = window.at(0).state;
-        let started = Instant::now();
-        let step = match run.controller.step(&sample.estimate, &window) {
-            Ok(step) => step,
-            Err(e) => {
+        let k = observation.k;
+        let job = Job::Step {
+            request,
+            run: id,
+            k,
+            estimate: *observation.estimate(),
+        };
+        if self.planner.send(job).is_err() {
+            self.fault("the planner thread has stopped".into());
+            return TickReport::default();
+        }
+        let until = self.deadline + Duration::from_secs_f64(period * PLAN_SHARE);
+        let planned = self.await_plan(request, until);
+        if !matches!(&self.activity, Activity::Experiment(r) if r.id == id) {
+            // Stopped while the plan was on its way.
+            return TickReport::default();
+        }
+        let plan = match planned {
+            Some(Ok(plan)) => plan,
+            Some(Err(e)) => {
                 self.fault(format!("controller at step {k}: {e}"));
                 return TickReport::default();
             }
+            None => return self.late_step(k),
         };
-        let solver_us = micros(started.elapsed());
-        if let Err(e) = self.policy.check_control(step.control) {
+        self.apply_plan(observation, &plan)
+    }
+
+    /// The step's plan did not come in time: the rig holds; too many in a row end the run.
+    fn late_step(&mut self, k: usize) -> TickReport {
+        let max = self.config.max_late_ticks.max(1);
+        let late = match &mut self.activity {
+            Activity::Experiment(run) => {
+                run.late += 1;
+                run.request = None;
+                run.late
+            }
+            _ => return TickReport::default(),
+        };
+        if late >= max {
+            self.fault(format!(
+                "overrun: the controller's step was not ready within {:.0} % of the {:.1} ms \
+                 period for {late} ticks in a row (step {k})",
+                PLAN_SHARE * 100.0,
+                self.period * 1e3
+            ));
+        }
+        TickReport::default()
+    }
+
+    fn apply_plan(&mut self, observation: Observation, plan: &Plan) -> TickReport {
+        let k = plan.k;
+        if let Err(e) = self.policy.check_control(plan.control) {
             self.fault(format!("controller at step {k}: {e}"));
             return TickReport::default();
         }
-        if let Err(e) = self.rig.apply(step.control, period) {
+        let Activity::Experiment(run) = &mut self.activity else {
+            return TickReport::default();
+        };
+        let started = Instant::now();
+        let sample = observation.sample.clone();
+        if let Err(e) = run.run.apply(self.rig.as_mut(), observation, plan) {
             self.fault(format!("rig apply at step {k}: {e}"));
             return TickReport::default();
         }
+        run.late = 0;
+        run.request = None;
         let error = tracking_error(
             sample.truth.as_ref().unwrap_or(&sample.estimate),
-            &reference,
+            &plan.reference,
         );
         run.error_sum += error;
-        run.k += 1;
-        #[allow(clippy::cast_precision_loss)]
-        let t = k as f64 * period;
+        let solver = SolverStatus {
+            time_us: plan.solver_time * 1e6,
+            iterations: plan.iterations,
+            cost: plan.cost,
+        };
+        run.last_solver = Some(solver);
         self.runlog.send(LogEntry::Sample(Box::new(SampleRow {
             run: run.id,
             k: k as u64,
-            t,
+            t: plan.time,
             wall: unix_now(),
             rig_time: sample.time,
-            reference,
+            reference: plan.reference,
             estimate: sample.estimate,
             truth: sample.truth,
-            control: step.control,
+            control: plan.control,
             cables: sample.cables,
             cable_targets: sample.cable_targets,
             error_cm: error,
-            solver_us,
-            iterations: step.solution.iterations,
-            cost: step.solution.cost,
+            solver_us: plan.solver_time * 1e6,
+            iterations: plan.iterations,
+            cost: plan.cost,
             late_us: self.timing.last_late_us,
             busy_us: micros(started.elapsed()),
             deadline_misses: self.timing.misses,
         })));
-        let finished = run.k >= run.reference.steps();
+        let finished = run.run.is_finished();
         let report = TickReport {
-            control: step.control,
-            reference: Some(reference),
+            control: plan.control,
+            reference: Some(plan.reference),
             error_cm: Some(error),
-            solver: Some(SolverStatus {
-                time_us: solver_us,
-                iterations: step.solution.iterations,
-                cost: step.solution.cost,
-            }),
+            solver: Some(solver),
         };
         if finished {
             let result = self.rig.stop();
@@ -890,23 +1533,22 @@ impl ControlLoop {
     }
 
     fn publish(&mut self, report: TickReport) {
-        let Some(sample) = self.last_sample.take() else {
+        let Some(sample) = &self.last_sample else {
             return;
         };
+        let latched = self.shared.estop_latched.load(Ordering::Acquire);
         let (mode, run, jog_target) = match &self.activity {
-            Activity::Idle if self.shared.estop_latched.load(Ordering::Acquire) => {
-                (Mode::Estopped, None, None)
-            }
+            Activity::Idle if latched => (Mode::Estopped, None, None),
             Activity::Idle => (Mode::Idle, None, None),
             Activity::Jog { target, .. } => (Mode::Jog, None, Some(*target)),
             Activity::Experiment(r) => (
                 Mode::Experiment,
                 Some(RunProgress {
                     id: r.id,
-                    k: r.k as u64,
-                    steps: r.reference.steps() as u64,
-                    task: r.config.task.name().to_owned(),
-                    controller: r.config.controller.name().to_owned(),
+                    k: r.run.next_step() as u64,
+                    steps: r.run.steps() as u64,
+                    task: r.run.config().task.name().to_owned(),
+                    controller: r.run.config().controller.name().to_owned(),
                     mean_error_cm: r.mean_error(),
                 }),
                 None,
@@ -932,22 +1574,55 @@ impl ControlLoop {
             imu: sample.imu.map(|r| ImuStatus::new(&r, sample.imu_age)),
             solver: report.solver,
             loop_timing,
-            estop_latched: self.shared.estop_latched.load(Ordering::Acquire),
+            estop_latched: latched,
             operator: None,
             clients: 0,
             fault: self.fault.clone(),
+            estop_reason: self.shared.estop_reason(),
+            health: Some(sample.health.clone()),
+            notes: self.notes.clone(),
         };
         self.telemetry.send_replace(Arc::new(telemetry));
     }
 
+    /// Stops the rig on the way out: holds, then disables every drive and waits (briefly)
+    /// for the drives to confirm.
     fn shutdown(&mut self) {
+        if self.finished {
+            return;
+        }
         self.finished = true;
-        let result = self.rig.stop();
+        self.refuse_pending(ControlError::ShuttingDown);
+        let held = self.rig.stop();
         self.end_run("aborted");
-        self.runlog.event("shutdown", "the bridge stopped");
-        if let Err(e) = result {
-            let _ = self.rig.estop();
-            tracing::error!("stop at shutdown failed, e-stopped: {e}");
+        let _ = self.rig.estop();
+        let until = Instant::now() + Duration::from_millis(200);
+        while Instant::now() < until {
+            let _ = self.rig.service();
+            let mut done = false;
+            while let Some(event) = self.rig.poll_event() {
+                if let RigEvent::Stopped(report) = event {
+                    let detail = serde_json::to_string(&report).unwrap_or_default();
+                    self.runlog.event("stop_report", detail);
+                    done = true;
+                }
+            }
+            if done {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        self.shared.estop_latched.store(true, Ordering::Release);
+        self.runlog
+            .event("shutdown", "the bridge stopped; every drive disabled");
+        if let Err(e) = held {
+            tracing::error!("hold at shutdown failed: {e}");
+        }
+        let _ = self.planner.send(Job::End);
+        if let Some(thread) = self.planner_thread.take() {
+            // The planner ends when its queue closes with the loop; do not wait for a step
+            // that may be slow.
+            drop(thread);
         }
     }
 }
@@ -1021,7 +1696,6 @@ mod tests {
         )
         .unwrap();
         handle
-            .commands
             .send(ControlRequest {
                 command: ControlCommand::Jog {
                     theta: 1.0,

@@ -133,12 +133,43 @@ async fn serve(args: Args) -> Result<(), String> {
     } else {
         println!("operator token {source}");
     }
-    if let Err(e) = tokio::signal::ctrl_c().await {
-        eprintln!("cdcr-bridge: cannot wait for Ctrl-C ({e}); stopping");
+    let signal = stop_signal().await;
+    println!("cdcr-bridge: {signal}: stopping the rig and closing the run log");
+    // A second signal while stopping: out at once (the drives' own heartbeat consumers, where
+    // they have one, stop them).
+    tokio::select! {
+        () = bridge.shutdown() => {}
+        second = stop_signal() => {
+            eprintln!("cdcr-bridge: {second} again: exiting now");
+            std::process::exit(130);
+        }
     }
-    println!("cdcr-bridge: stopping the rig and closing the run log");
-    bridge.shutdown().await;
     Ok(())
+}
+
+/// Waits for SIGINT (Ctrl-C) or SIGTERM; returns its name.
+#[allow(clippy::print_stderr)]
+async fn stop_signal() -> &'static str {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => tokio::select! {
+                _ = tokio::signal::ctrl_c() => "SIGINT",
+                _ = term.recv() => "SIGTERM",
+            },
+            Err(e) => {
+                eprintln!("cdcr-bridge: cannot watch SIGTERM ({e}); Ctrl-C still stops it");
+                let _ = tokio::signal::ctrl_c().await;
+                "SIGINT"
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+        "Ctrl-C"
+    }
 }
 
 #[allow(clippy::print_stderr)]

@@ -9,7 +9,7 @@
 
 use cdcr_core::kinematics::RobotGeometry;
 use cdcr_rig::imu::ImuReading;
-use cdcr_rig::rig::RigLimits;
+use cdcr_rig::rig::{FaultKind, RigHealth, RigLimits, StopReport};
 use cdcr_rig::servo::ServoReading;
 use serde::{Deserialize, Serialize};
 
@@ -303,8 +303,12 @@ pub enum ErrorCode {
     InvalidConfig,
     /// The rig refused or failed.
     Rig,
-    /// The control loop did not answer in time, or its queue is full.
+    /// The control loop did not answer in time, or its queue is full, or a run is in
+    /// progress.
     Busy,
+    /// The experiment's controller step, measured on the bridge's machine, does not fit its
+    /// period.
+    TooSlow,
     /// The bridge is shutting down.
     ShuttingDown,
     /// A bug in the bridge.
@@ -354,6 +358,14 @@ pub struct Hello {
     pub estop_latched: bool,
     /// The controller names `start_experiment` accepts.
     pub controllers: Vec<String>,
+    /// Why the e-stop is latched (a failed start-up, a device fault, a client), if it is.
+    /// Added within protocol 1.
+    #[serde(default)]
+    pub estop_reason: Option<String>,
+    /// What the rig's start-up found that a user should know: objects its drives lack, a
+    /// missing watchdog, retried transfers. Added within protocol 1.
+    #[serde(default)]
+    pub notes: Vec<String>,
 }
 
 /// A client's role.
@@ -539,6 +551,17 @@ pub struct Telemetry {
     pub clients: usize,
     /// The last fault, until the next motion command.
     pub fault: Option<String>,
+    /// Why the e-stop is latched, if it is. Added within protocol 1.
+    #[serde(default)]
+    pub estop_reason: Option<String>,
+    /// Each device's health, the faults since the last enable, the latest stop of every drive
+    /// and the frames nobody claimed (`null` from a rig that does not watch its devices).
+    /// Added within protocol 1.
+    #[serde(default)]
+    pub health: Option<RigHealth>,
+    /// The rig's start-up notes (as in the hello). Added within protocol 1.
+    #[serde(default)]
+    pub notes: Vec<String>,
 }
 
 /// Something every client is told about.
@@ -605,6 +628,24 @@ pub enum Event {
     Fault {
         /// What happened.
         reason: String,
+        /// The device that failed, for a device fault (the rig has stopped every drive and
+        /// the e-stop is latched). Added within protocol 1.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        device: Option<String>,
+        /// What kind of device fault. Added within protocol 1.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        kind: Option<FaultKind>,
+        /// When the bridge detected it, Unix time, s. Added within protocol 1.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        at_unix_s: Option<f64>,
+    },
+    /// A stop of every drive is over: what each drive was sent and confirmed. Added within
+    /// protocol 1.
+    StopReport {
+        /// The report.
+        report: StopReport,
+        /// When it ended, Unix time, s.
+        at_unix_s: f64,
     },
     /// A jog reached its target.
     JogDone {

@@ -31,6 +31,7 @@ use tokio::task::JoinHandle;
 
 use crate::control::{
     self, ControlCommand, ControlConfig, ControlError, ControlReply, ControlRequest, ControlShared,
+    Input,
 };
 use crate::lease::{Acquired, ClientId, Lease, Token};
 use crate::protocol::{
@@ -131,7 +132,7 @@ struct HubState {
 struct Hub {
     state: Mutex<HubState>,
     shared: Arc<ControlShared>,
-    commands: std::sync::mpsc::Sender<ControlRequest>,
+    commands: std::sync::mpsc::Sender<Input>,
     telemetry: broadcast::Sender<Utf8Bytes>,
     runlog: RunLogWriter,
     db: PathBuf,
@@ -147,6 +148,38 @@ struct Hub {
 }
 
 type Refusal = (ErrorCode, String);
+
+/// How long a client waits for the control loop's answer to a command at most. The loop answers
+/// within a period, or (a run's start) once its controller is measured; only a loop that has
+/// stopped misses this.
+pub const CONTROL_ANSWER: Duration = Duration::from_secs(10);
+
+/// A command's outcome: now, or once the control loop answers.
+enum Outcome {
+    Now(Result<Option<i64>, Refusal>),
+    Later(oneshot::Receiver<Result<ControlReply, ControlError>>),
+}
+
+/// The loop's answer, or why there is none.
+async fn answer(
+    pending: oneshot::Receiver<Result<ControlReply, ControlError>>,
+) -> Result<ControlReply, Refusal> {
+    match tokio::time::timeout(CONTROL_ANSWER, pending).await {
+        Ok(Ok(Ok(reply))) => Ok(reply),
+        Ok(Ok(Err(e))) => Err((e.code(), e.to_string())),
+        Ok(Err(_)) => Err((
+            ErrorCode::ShuttingDown,
+            ControlError::ShuttingDown.to_string(),
+        )),
+        Err(_) => Err((
+            ErrorCode::Busy,
+            format!(
+                "the control loop did not answer within {} s",
+                CONTROL_ANSWER.as_secs()
+            ),
+        )),
+    }
+}
 
 impl Hub {
     fn state(&self) -> MutexGuard<'_, HubState> {
@@ -193,49 +226,54 @@ impl Hub {
         }
     }
 
-    /// Sends a command to the control loop and waits for its outcome.
-    async fn control(
+    /// Sends a command to the control loop; its outcome arrives on the returned receiver. A
+    /// stop also raises the loop's interrupt, so that a long call on the rig gives up for it.
+    fn send_command(
         &self,
         command: ControlCommand,
         generation: Option<u64>,
-    ) -> Result<ControlReply, Refusal> {
+    ) -> Result<oneshot::Receiver<Result<ControlReply, ControlError>>, Refusal> {
         let (reply, outcome) = oneshot::channel();
+        if command.is_stop() {
+            self.shared.interrupt.store(true, Ordering::Release);
+        }
         let request = ControlRequest {
             command,
             generation,
             received: Instant::now(),
             reply: Some(reply),
         };
-        if self.commands.send(request).is_err() {
-            return Err((
+        self.commands.send(Input::Command(request)).map_err(|_| {
+            (
                 ErrorCode::ShuttingDown,
                 ControlError::ShuttingDown.to_string(),
-            ));
-        }
-        match tokio::time::timeout(Duration::from_secs(3), outcome).await {
-            Ok(Ok(Ok(reply))) => Ok(reply),
-            Ok(Ok(Err(e))) => Err((e.code(), e.to_string())),
-            Ok(Err(_)) => Err((
-                ErrorCode::ShuttingDown,
-                ControlError::ShuttingDown.to_string(),
-            )),
-            Err(_) => Err((
-                ErrorCode::Busy,
-                "the control loop did not answer within 3 s".into(),
-            )),
-        }
+            )
+        })?;
+        Ok(outcome)
+    }
+
+    /// Sends a command to the control loop and waits for its outcome (at most
+    /// [`CONTROL_ANSWER`]).
+    async fn control(
+        &self,
+        command: ControlCommand,
+        generation: Option<u64>,
+    ) -> Result<ControlReply, Refusal> {
+        let outcome = self.send_command(command, generation)?;
+        answer(outcome).await
     }
 
     /// Tells the loop to stop without waiting (the loop reports the stop as an event).
     fn stop_now(&self, reason: &str) {
-        let _ = self.commands.send(ControlRequest {
+        self.shared.interrupt.store(true, Ordering::Release);
+        let _ = self.commands.send(Input::Command(ControlRequest {
             command: ControlCommand::Stop {
                 reason: reason.to_owned(),
             },
             generation: None,
             received: Instant::now(),
             reply: None,
-        });
+        }));
     }
 
     fn lease_event(&self, operator: Option<ClientId>, reason: &str) {
@@ -264,48 +302,67 @@ impl Hub {
             operator,
             estop_latched: self.shared.estop_latched.load(Ordering::Acquire),
             controllers: ControllerSpec::NAMES.map(str::to_owned).to_vec(),
+            estop_reason: self.shared.estop_reason(),
+            notes: self.shared.notes(),
         })
     }
 
+    /// Handles one text message without waiting on the control loop: a command the loop must
+    /// answer is answered by a task of its own when the loop does, so this connection's next
+    /// message (a heartbeat, an e-stop) is read at once.
     async fn on_text(
-        &self,
+        self: &Arc<Self>,
         client: ClientId,
         text: &str,
         url_token: Option<&str>,
         rate: &AtomicU64,
     ) {
-        let reply = match ClientMessage::parse(text) {
-            Err(rejected) => ServerMessage::Error {
-                id: rejected.id,
-                code: rejected.error.code(),
-                reason: rejected.error.to_string(),
-            },
-            Ok(message) => {
-                let name = message.command.name();
-                match self.execute(client, message.command, url_token, rate).await {
-                    Ok(run) => ServerMessage::Ack {
-                        id: message.id,
-                        command: name.to_owned(),
-                        run,
+        let message = match ClientMessage::parse(text) {
+            Err(rejected) => {
+                self.send_to(
+                    client,
+                    &ServerMessage::Error {
+                        id: rejected.id,
+                        code: rejected.error.code(),
+                        reason: rejected.error.to_string(),
                     },
-                    Err((code, reason)) => ServerMessage::Error {
-                        id: message.id,
-                        code,
-                        reason,
-                    },
-                }
+                );
+                return;
             }
+            Ok(message) => message,
         };
-        self.send_to(client, &reply);
+        let name = message.command.name();
+        let id = message.id;
+        let reply = move |outcome: Result<Option<i64>, Refusal>| match outcome {
+            Ok(run) => ServerMessage::Ack {
+                id,
+                command: name.to_owned(),
+                run,
+            },
+            Err((code, reason)) => ServerMessage::Error { id, code, reason },
+        };
+        match self.execute(client, message.command, url_token, rate) {
+            Outcome::Now(outcome) => self.send_to(client, &reply(outcome)),
+            Outcome::Later(pending) => {
+                let hub = Arc::clone(self);
+                tokio::spawn(async move {
+                    let outcome = answer(pending).await.map(|r| match r {
+                        ControlReply::RunStarted(id) => Some(id),
+                        ControlReply::Done => None,
+                    });
+                    hub.send_to(client, &reply(outcome));
+                });
+            }
+        }
     }
 
-    async fn execute(
+    fn execute(
         &self,
         client: ClientId,
         command: Command,
         url_token: Option<&str>,
         rate: &AtomicU64,
-    ) -> Result<Option<i64>, Refusal> {
+    ) -> Outcome {
         let (is_operator, generation) = {
             let state = self.state();
             (state.lease.is_operator(client), state.lease.generation())
@@ -313,19 +370,17 @@ impl Hub {
         if is_operator {
             self.shared.watchdog.feed(Instant::now());
         } else if !command.viewer_allowed() {
-            return Err((
+            return Outcome::Now(Err((
                 ErrorCode::NotOperator,
                 format!(
                     "{} needs the operator lease: send acquire_lease with the token",
                     command.name()
                 ),
-            ));
+            )));
         }
-        let done = |r: Result<ControlReply, Refusal>| {
-            r.map(|reply| match reply {
-                ControlReply::RunStarted(id) => Some(id),
-                ControlReply::Done => None,
-            })
+        let later = |r: Result<oneshot::Receiver<_>, Refusal>| match r {
+            Ok(pending) => Outcome::Later(pending),
+            Err(refusal) => Outcome::Now(Err(refusal)),
         };
         match command {
             Command::AcquireLease { token } => {
@@ -344,9 +399,9 @@ impl Hub {
                         self.stop_now("taken_over");
                         self.lease_event(Some(client), "taken_over");
                     }
-                    Err(e) => return Err((ErrorCode::BadToken, e.to_string())),
+                    Err(e) => return Outcome::Now(Err((ErrorCode::BadToken, e.to_string()))),
                 }
-                Ok(None)
+                Outcome::Now(Ok(None))
             }
             Command::ReleaseLease => {
                 let released = {
@@ -359,50 +414,47 @@ impl Hub {
                     self.stop_now("lease_released");
                     self.lease_event(None, "released");
                 }
-                Ok(None)
+                Outcome::Now(Ok(None))
             }
             Command::StartExperiment { config } => {
-                let config = ExperimentConfig::from_json(&config.to_string())
-                    .map_err(|e| (ErrorCode::InvalidConfig, e.to_string()))?;
-                done(
-                    self.control(ControlCommand::Start(Box::new(config)), Some(generation))
-                        .await,
-                )
+                match ExperimentConfig::from_json(&config.to_string()) {
+                    Ok(config) => {
+                        later(self.send_command(
+                            ControlCommand::Start(Box::new(config)),
+                            Some(generation),
+                        ))
+                    }
+                    Err(e) => Outcome::Now(Err((ErrorCode::InvalidConfig, e.to_string()))),
+                }
             }
-            Command::Jog { theta, alpha } => done(
-                self.control(ControlCommand::Jog { theta, alpha }, Some(generation))
-                    .await,
-            ),
-            Command::Stop => done(
-                self.control(
-                    ControlCommand::Stop {
-                        reason: "command".into(),
-                    },
-                    None,
-                )
-                .await,
-            ),
-            Command::EStop => done(
-                self.control(ControlCommand::EStop { by: Some(client) }, None)
-                    .await,
-            ),
-            Command::ResetEStop => done(
-                self.control(ControlCommand::ResetEStop { by: Some(client) }, None)
-                    .await,
-            ),
-            Command::Heartbeat => Ok(None),
+            Command::Jog { theta, alpha } => {
+                later(self.send_command(ControlCommand::Jog { theta, alpha }, Some(generation)))
+            }
+            Command::Stop => later(self.send_command(
+                ControlCommand::Stop {
+                    reason: "command".into(),
+                },
+                None,
+            )),
+            Command::EStop => {
+                later(self.send_command(ControlCommand::EStop { by: Some(client) }, None))
+            }
+            Command::ResetEStop => {
+                later(self.send_command(ControlCommand::ResetEStop { by: Some(client) }, None))
+            }
+            Command::Heartbeat => Outcome::Now(Ok(None)),
             Command::SetTelemetryRate { hz } => {
                 if !(hz.is_finite() && (0.0..=self.telemetry_hz).contains(&hz)) {
-                    return Err((
+                    return Outcome::Now(Err((
                         ErrorCode::OutOfRange,
                         format!(
                             "telemetry rate {hz} Hz is outside [0, {}]",
                             self.telemetry_hz
                         ),
-                    ));
+                    )));
                 }
                 rate.store(hz.to_bits(), Ordering::Relaxed);
-                Ok(None)
+                Outcome::Now(Ok(None))
             }
         }
     }
@@ -541,7 +593,7 @@ impl Bridge {
                 clients: HashMap::new(),
             }),
             shared,
-            commands: control.commands,
+            commands: control.inbox,
             telemetry: telemetry_tx,
             runlog: runlog.writer(),
             db: config.db.clone(),
@@ -605,23 +657,33 @@ impl Bridge {
         }
     }
 
-    /// Stops the rig (a run in progress ends as `aborted`), closes every connection, and
-    /// commits the run log.
+    /// Stops the rig (a run in progress ends as `aborted`, every drive is disabled), closes
+    /// every connection, and commits the run log; within [`SHUTDOWN_LIMIT`] whatever state the
+    /// rig is in (a step that never ends, a drive that never answers: the loop's own stop is
+    /// bounded, and what does not end in time is left behind).
     pub async fn shutdown(mut self) {
         let _ = self.shutdown.send(true);
-        let _ = self.hub.control(ControlCommand::Shutdown, None).await;
+        let step = SHUTDOWN_LIMIT / 8;
+        let _ =
+            tokio::time::timeout(step * 4, self.hub.control(ControlCommand::Shutdown, None)).await;
         if let Some(thread) = self.control.take() {
-            let _ = tokio::task::spawn_blocking(move || thread.join()).await;
+            let _ = tokio::time::timeout(step, tokio::task::spawn_blocking(move || thread.join()))
+                .await;
         }
-        let _ = (&mut self.server).await;
+        let _ = tokio::time::timeout(step, &mut self.server).await;
+        self.server.abort();
         for task in &self.tasks {
             task.abort();
         }
         if let Some(runlog) = self.runlog.take() {
-            let _ = tokio::task::spawn_blocking(move || runlog.close()).await;
+            let _ = tokio::time::timeout(step, tokio::task::spawn_blocking(move || runlog.close()))
+                .await;
         }
     }
 }
+
+/// The longest [`Bridge::shutdown`] takes.
+pub const SHUTDOWN_LIMIT: Duration = Duration::from_millis(900);
 
 /// The header on every HTTP response that tells the page it is served by a bridge (the page's
 /// Rig panel looks for it before it opens `/ws`); its value is the protocol version.
