@@ -22,8 +22,9 @@
 //! [`ControlConfig::admission_share`] of the period refuses the run.
 //!
 //! Faults: a device fault (the rig stops every drive by itself, [`RigEvent::Fault`]) latches the
-//! e-stop, in every mode. A failed check or controller ends a run with a controlled stop. Motion
-//! stops by itself when the operator's [`Watchdog`] runs out.
+//! e-stop, in every mode; so does an overrun (the rig is stopped the same way). A failed check
+//! or a controller error ends a run with a controlled stop. Motion stops by itself when the
+//! operator's [`Watchdog`] runs out.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError};
@@ -1259,6 +1260,22 @@ impl ControlLoop {
         }
     }
 
+    /// A failure of the loop itself (it cannot keep its period): every drive is stopped as for
+    /// a device fault, and the e-stop latches.
+    fn hard_fault(&mut self, reason: String) {
+        self.report_fault(&reason, None);
+        let result = self.rig.fault_stop();
+        self.shared.estop_latched.store(true, Ordering::Release);
+        self.shared.set_estop_reason(Some(reason.clone()));
+        self.runlog.event("estop", reason.clone());
+        self.refuse_pending(ControlError::EstopLatched(reason));
+        self.end_run("fault");
+        if let Err(e) = result {
+            self.report_fault(&format!("fault stop: {e}"), None);
+        }
+        self.take_rig_events();
+    }
+
     fn report_fault(&mut self, reason: &str, device: Option<&DeviceFault>) {
         if self.fault.as_deref() == Some(reason) {
             return;
@@ -1269,7 +1286,7 @@ impl ControlLoop {
             reason: reason.to_owned(),
             device: device.map(|d| d.device.clone()),
             kind: device.map(|d| d.kind),
-            at_unix_s: Some(unix_now()),
+            at_unix_s: Some(device.map_or_else(unix_now, |d| d.at_unix_s)),
         });
         self.fault = Some(reason.to_owned());
     }
@@ -1457,7 +1474,7 @@ impl ControlLoop {
             _ => return TickReport::default(),
         };
         if late >= max {
-            self.fault(format!(
+            self.hard_fault(format!(
                 "overrun: the controller's step was not ready within {:.0} % of the {:.1} ms \
                  period for {late} ticks in a row (step {k})",
                 PLAN_SHARE * 100.0,

@@ -3,6 +3,8 @@
 
 #![allow(dead_code, clippy::unwrap_used)]
 
+pub mod daemon;
+
 use std::time::{Duration, Instant};
 
 use cdcr_bridge::lease::Token;

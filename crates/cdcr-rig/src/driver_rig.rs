@@ -171,6 +171,8 @@ struct Track {
     waiting: Vec<OpId>,
     enable_op: Option<OpId>,
     enable_result: Option<Result<(), RigError>>,
+    /// Operations older than this one (the latest enable) no longer count.
+    since: Option<OpId>,
     last_heard: Option<Time>,
     timeouts: u32,
     fault: Option<String>,
@@ -666,6 +668,10 @@ impl DriverRig {
             self.tracks[i].enable_result = Some(result.map(|_| ()));
             return;
         }
+        if self.tracks[i].since.is_some_and(|since| id < since) {
+            // Started before the latest enable: its outcome says nothing now.
+            return;
+        }
         match result {
             Ok(completed) => {
                 self.tracks[i].timeouts = 0;
@@ -731,6 +737,9 @@ impl DriverRig {
             kind,
             detail,
             at: now.as_secs_f64(),
+            at_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
         };
         self.faults.push(fault.clone());
         self.events.push_back(RigEvent::Fault(fault));
@@ -1036,9 +1045,12 @@ impl Rig for DriverRig {
         self.faults.clear();
         self.stop = None;
         self.enabled = false;
+        // What happened before this enable is over with it.
+        self.events.clear();
         for i in 0..self.servos.len() {
             let id = self.servos[i].start(ServoOp::Enable, now);
             self.tracks[i].enable_op = Some(id);
+            self.tracks[i].since = Some(id);
             self.tracks[i].waiting.push(id);
         }
         let deadline = now + self.config.enable_timeout;

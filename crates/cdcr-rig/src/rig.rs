@@ -77,6 +77,8 @@ pub struct DeviceFault {
     pub detail: String,
     /// Rig time of the detection, s.
     pub at: f64,
+    /// Wall-clock time of the detection, Unix time, s (to compare with other processes').
+    pub at_unix_s: f64,
 }
 
 /// Why a rig stopped its drives.

@@ -95,8 +95,9 @@ enum Work {
 }
 
 impl Work {
-    fn is_stop(&self) -> bool {
-        matches!(self, Work::Op(ServoOp::Stop(_)))
+    /// Whether it ends whatever runs or waits: a stop, or an enable (a fresh start).
+    fn preempts(&self) -> bool {
+        matches!(self, Work::Op(ServoOp::Stop(_) | ServoOp::Enable))
     }
 
     fn same_kind(&self, other: &Work) -> bool {
@@ -457,8 +458,8 @@ impl Cia402Drive {
     fn submit(&mut self, work: Work, internal: bool, now: Time) -> OpId {
         self.next_id += 1;
         let id = OpId(self.next_id);
-        if work.is_stop() {
-            // A stop goes first: whatever ran or waited ends now.
+        if work.preempts() {
+            // A stop (or an enable) goes first: whatever ran or waited ends now.
             if let Some(job) = self.job.take() {
                 self.pending = None;
                 if !job.internal {
@@ -571,6 +572,9 @@ impl Cia402Drive {
                 retries = self.config.enable_retries;
                 self.notes.clear();
                 self.nmt_stop_sent = None;
+                // Until NMT start, the drive's own state changes (out of an NMT stop, a
+                // reboot) are enable's business, not faults.
+                self.configured = false;
                 let mut steps = vec![
                     St::Nmt(NmtCommand::EnterPreOperational),
                     Self::upload(object::DEVICE_TYPE, OnReply::Store(Slot::DeviceType)),
@@ -633,16 +637,17 @@ impl Cia402Drive {
                     St::Branch(Branch::ReadFault),
                     Self::upload(object::POSITION_ACTUAL, OnReply::Store(Slot::Position)),
                 ];
+                // Optional objects: an abort here (a read before enable probed them) means absent.
                 if self.has_velocity {
                     steps.push(Self::upload(
                         object::VELOCITY_ACTUAL,
-                        OnReply::Store(Slot::Velocity),
+                        OnReply::Probe(Slot::Velocity),
                     ));
                 }
                 if self.has_current && self.rated_current_ma.is_some() {
                     steps.push(Self::upload(
                         object::CURRENT_ACTUAL,
-                        OnReply::Store(Slot::Current),
+                        OnReply::Probe(Slot::Current),
                     ));
                 }
                 steps
@@ -1322,12 +1327,12 @@ impl Cia402Drive {
             )
         };
         match slot {
-            Slot::HasVelocity => {
+            Slot::HasVelocity | Slot::Velocity => {
                 self.has_velocity = false;
                 let note = missing("velocity actual value 0x606C: speed from position changes");
                 self.notes.push(note);
             }
-            Slot::HasCurrent => {
+            Slot::HasCurrent | Slot::Current => {
                 self.has_current = false;
                 let note = missing("current actual value 0x6078: no current reported");
                 self.notes.push(note);

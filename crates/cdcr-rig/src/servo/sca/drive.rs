@@ -78,8 +78,9 @@ enum Work {
 }
 
 impl Work {
-    fn is_stop(&self) -> bool {
-        matches!(self, Work::Op(ServoOp::Stop(_)))
+    /// Whether it ends whatever runs or waits: a stop, or an enable (a fresh start).
+    fn preempts(&self) -> bool {
+        matches!(self, Work::Op(ServoOp::Stop(_) | ServoOp::Enable))
     }
 
     fn same_kind(&self, other: &Work) -> bool {
@@ -301,7 +302,7 @@ impl ScaDrive {
     fn submit(&mut self, work: Work, internal: bool, now: Time) -> OpId {
         self.next_id += 1;
         let id = OpId(self.next_id);
-        if work.is_stop() {
+        if work.preempts() {
             if let Some(job) = self.job.take() {
                 self.pending = None;
                 if !job.internal {
