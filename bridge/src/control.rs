@@ -216,6 +216,9 @@ pub enum ControlError {
         /// The period, ms.
         period_ms: f64,
     },
+    /// A stop came while the run's controller was being measured.
+    #[error("the start was cancelled by a stop ({0})")]
+    Cancelled(String),
     /// The loop has stopped.
     #[error("the control loop has stopped")]
     ShuttingDown,
@@ -231,7 +234,7 @@ impl ControlError {
             ControlError::Config(_) => ErrorCode::InvalidConfig,
             ControlError::Rig(_) => ErrorCode::Rig,
             ControlError::LeaseChanged | ControlError::NoOperator => ErrorCode::NotOperator,
-            ControlError::Running => ErrorCode::Busy,
+            ControlError::Running | ControlError::Cancelled(_) => ErrorCode::Busy,
             ControlError::TooSlow { .. } => ErrorCode::TooSlow,
             ControlError::ShuttingDown => ErrorCode::ShuttingDown,
         }
@@ -640,6 +643,8 @@ struct ControlLoop {
     notes: Vec<String>,
     /// Set once the loop has stopped the rig on its way out.
     finished: bool,
+    /// Set by the shutdown command: the loop ends at its next chance.
+    quit: bool,
 }
 
 impl Drop for ControlLoop {
@@ -729,6 +734,7 @@ pub fn spawn(
                 next_request: 0,
                 notes: Vec::new(),
                 finished: false,
+                quit: false,
             }
             .run();
         })?;
@@ -760,6 +766,9 @@ impl ControlLoop {
                 break;
             }
             let report = self.tick();
+            if self.quit {
+                break;
+            }
             let done = Instant::now();
             let busy = done.saturating_duration_since(woke);
             self.timing.last_busy_us = micros(busy);
@@ -888,8 +897,11 @@ impl ControlLoop {
         let _ = self.events.try_send(event);
     }
 
-    /// Handles one input; false for shutdown.
+    /// Handles one input; false for shutdown (then [`quit`](Self::quit) stays set).
     fn handle_input(&mut self, input: Input) -> bool {
+        if self.quit {
+            return false;
+        }
         match input {
             Input::Command(request) => self.handle(request),
             Input::Planned { request, result } => {
@@ -922,8 +934,13 @@ impl ControlLoop {
             received,
             reply,
         } = request;
+        if command.is_stop() {
+            // The stop the rig's long calls gave up for is being executed now.
+            self.shared.interrupt.store(false, Ordering::Release);
+        }
         if matches!(command, ControlCommand::Shutdown) {
             self.shutdown();
+            self.quit = true;
             if let Some(reply) = reply {
                 let _ = reply.send(Ok(ControlReply::Done));
             }
@@ -1003,7 +1020,7 @@ impl ControlLoop {
                 Ok(ControlReply::Done)
             }
             ControlCommand::Stop { reason } => {
-                self.refuse_pending(ControlError::Running);
+                self.refuse_pending(ControlError::Cancelled(reason.clone()));
                 self.controlled_stop(&reason, "stopped");
                 Ok(ControlReply::Done)
             }
@@ -1464,6 +1481,9 @@ impl ControlLoop {
 
     /// The step's plan did not come in time: the rig holds; too many in a row end the run.
     fn late_step(&mut self, k: usize) -> TickReport {
+        if self.quit {
+            return TickReport::default();
+        }
         let max = self.config.max_late_ticks.max(1);
         let late = match &mut self.activity {
             Activity::Experiment(run) => {

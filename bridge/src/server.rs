@@ -667,8 +667,7 @@ impl Bridge {
         let _ =
             tokio::time::timeout(step * 4, self.hub.control(ControlCommand::Shutdown, None)).await;
         if let Some(thread) = self.control.take() {
-            let _ = tokio::time::timeout(step, tokio::task::spawn_blocking(move || thread.join()))
-                .await;
+            let _ = tokio::time::timeout(step, off_runtime(move || thread.join())).await;
         }
         let _ = tokio::time::timeout(step, &mut self.server).await;
         self.server.abort();
@@ -676,9 +675,23 @@ impl Bridge {
             task.abort();
         }
         if let Some(runlog) = self.runlog.take() {
-            let _ = tokio::time::timeout(step, tokio::task::spawn_blocking(move || runlog.close()))
-                .await;
+            let _ = tokio::time::timeout(step, off_runtime(move || runlog.close())).await;
         }
+    }
+}
+
+/// Runs `work` on a thread of its own (not the runtime's blocking pool, whose tasks the
+/// runtime waits for when it ends: a join that never returns would hold the process).
+async fn off_runtime<T: Send + 'static>(work: impl FnOnce() -> T + Send + 'static) {
+    let (done, finished) = oneshot::channel();
+    let spawned = std::thread::Builder::new()
+        .name("cdcr-shutdown".into())
+        .spawn(move || {
+            let _ = work();
+            let _ = done.send(());
+        });
+    if spawned.is_ok() {
+        let _ = finished.await;
     }
 }
 

@@ -50,7 +50,8 @@ type Outcome = Result<String, String>;
 
 macro_rules! ensure {
     ($cond:expr, $($arg:tt)*) => {
-        if !$cond {
+        let holds: bool = $cond;
+        if !holds {
             return Err(format!($($arg)*));
         }
     };
@@ -62,7 +63,6 @@ struct Setup {
     bridge: Option<Bridge>,
     dir: tempfile::TempDir,
     operator: Client,
-
 }
 
 fn protocol_name(servo: ServoProtocol) -> &'static str {
@@ -81,7 +81,14 @@ async fn setup_with(
     daemon_args: &[&str],
     adjust: impl FnOnce(&mut BridgeConfig),
 ) -> Setup {
-    let mut args = vec!["--servo", protocol_name(servo), "--plant", "lab", "--seed", "3"];
+    let mut args = vec![
+        "--servo",
+        protocol_name(servo),
+        "--plant",
+        "lab",
+        "--seed",
+        "3",
+    ];
     args.extend_from_slice(daemon_args);
     let daemon = Daemon::start(&args);
     let rig_config = RigConfig {
@@ -487,7 +494,12 @@ async fn foreign_flood() -> Outcome {
 /// A CiA 402 drive without velocity actual value 0x606C (optional in profile position mode)
 /// runs a whole experiment.
 async fn drive_without_velocity() -> Outcome {
-    let mut s = setup_with(ServoProtocol::Cia402, &["--cia402-without", "0x606c"], |_| {}).await;
+    let mut s = setup_with(
+        ServoProtocol::Cia402,
+        &["--cia402-without", "0x606c"],
+        |_| {},
+    )
+    .await;
     let notes = s.operator.fresh_telemetry().await.notes;
     let mut config = ExperimentConfig::paper(
         Task::Circle,
@@ -629,7 +641,10 @@ fn stop_frame(servo: ServoProtocol, node: u32, frame: &cdcr_rig::CanFrame) -> bo
     let d = frame.data();
     match servo {
         ServoProtocol::Cia402 => {
-            (frame.id() == 0x600 + node && d.len() == 8 && d[1..3] == [0x40, 0x60] && d[4..6] == [0, 0])
+            (frame.id() == 0x600 + node
+                && d.len() == 8
+                && d[1..3] == [0x40, 0x60]
+                && d[4..6] == [0, 0])
                 || (frame.id() == 0 && d == [0x02, u8::try_from(node).unwrap_or(0)])
         }
         ServoProtocol::Sca => frame.id() == node && d == [0x2A, 0x00],
@@ -640,20 +655,42 @@ type Scenario = fn() -> Pin<Box<dyn Future<Output = Outcome>>>;
 
 fn main() -> ExitCode {
     let scenarios: Vec<(&str, Scenario)> = vec![
-        ("cia402 drive silenced while idle", || Box::pin(drive_silenced(ServoProtocol::Cia402, Mode::Idle))),
-        ("cia402 drive silenced during a jog", || Box::pin(drive_silenced(ServoProtocol::Cia402, Mode::Jog))),
-        ("cia402 drive silenced mid-run", || Box::pin(drive_silenced(ServoProtocol::Cia402, Mode::Run))),
-        ("sca drive silenced while idle", || Box::pin(drive_silenced(ServoProtocol::Sca, Mode::Idle))),
-        ("sca drive silenced during a jog", || Box::pin(drive_silenced(ServoProtocol::Sca, Mode::Jog))),
-        ("sca drive silenced mid-run", || Box::pin(drive_silenced(ServoProtocol::Sca, Mode::Run))),
+        ("cia402 drive silenced while idle", || {
+            Box::pin(drive_silenced(ServoProtocol::Cia402, Mode::Idle))
+        }),
+        ("cia402 drive silenced during a jog", || {
+            Box::pin(drive_silenced(ServoProtocol::Cia402, Mode::Jog))
+        }),
+        ("cia402 drive silenced mid-run", || {
+            Box::pin(drive_silenced(ServoProtocol::Cia402, Mode::Run))
+        }),
+        ("sca drive silenced while idle", || {
+            Box::pin(drive_silenced(ServoProtocol::Sca, Mode::Idle))
+        }),
+        ("sca drive silenced during a jog", || {
+            Box::pin(drive_silenced(ServoProtocol::Sca, Mode::Jog))
+        }),
+        ("sca drive silenced mid-run", || {
+            Box::pin(drive_silenced(ServoProtocol::Sca, Mode::Run))
+        }),
         ("imu silenced mid-run", || Box::pin(imu_silenced())),
-        ("cia402 emergency mid-run", || Box::pin(drive_alarm(ServoProtocol::Cia402))),
-        ("sca alarm mid-run", || Box::pin(drive_alarm(ServoProtocol::Sca))),
+        ("cia402 emergency mid-run", || {
+            Box::pin(drive_alarm(ServoProtocol::Cia402))
+        }),
+        ("sca alarm mid-run", || {
+            Box::pin(drive_alarm(ServoProtocol::Sca))
+        }),
         ("overrun after admission", || Box::pin(overrun())),
         ("foreign frame flood mid-run", || Box::pin(foreign_flood())),
-        ("cia402 drive without 0x606C runs an experiment", || Box::pin(drive_without_velocity())),
-        ("cia402 e-stop latency, 20 trials", || Box::pin(estop_latency(ServoProtocol::Cia402))),
-        ("sca e-stop latency, 20 trials", || Box::pin(estop_latency(ServoProtocol::Sca))),
+        ("cia402 drive without 0x606C runs an experiment", || {
+            Box::pin(drive_without_velocity())
+        }),
+        ("cia402 e-stop latency, 20 trials", || {
+            Box::pin(estop_latency(ServoProtocol::Cia402))
+        }),
+        ("sca e-stop latency, 20 trials", || {
+            Box::pin(estop_latency(ServoProtocol::Sca))
+        }),
     ];
     let filters: Vec<String> = std::env::args()
         .skip(1)

@@ -26,10 +26,7 @@ pub fn unix_now() -> f64 {
 /// The `cdcr-socketcand` binary beside the bridge's (built if this test run did not build it).
 pub fn daemon_binary() -> PathBuf {
     let bridge = Path::new(env!("CARGO_BIN_EXE_cdcr-bridge"));
-    let path = bridge.with_file_name(format!(
-        "cdcr-socketcand{}",
-        std::env::consts::EXE_SUFFIX
-    ));
+    let path = bridge.with_file_name(format!("cdcr-socketcand{}", std::env::consts::EXE_SUFFIX));
     if !path.exists() {
         let release = bridge.components().any(|c| c.as_os_str() == "release");
         let mut build = Command::new(env!("CARGO"));
