@@ -1072,7 +1072,11 @@ impl ControlLoop {
             Ok(run) => run,
             Err(e) => return refuse(reply, ControlError::Config(e.to_string())),
         };
-        if let Err(e) = self.policy.check_experiment(&config, run.reference()) {
+        let reference = match config.reference() {
+            Ok(r) => r,
+            Err(e) => return refuse(reply, ControlError::Config(e.to_string())),
+        };
+        if let Err(e) = self.policy.check_experiment(&config, &reference) {
             return refuse(reply, e.into());
         }
         let estimate = self.last_sample.as_ref().map_or([0.0; 5], |s| s.estimate);

@@ -5,41 +5,22 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use cdcr_bridge::protocol::ServerMessage;
 use cdcr_core::experiment::{ControllerSpec, ExperimentConfig};
 use cdcr_core::plant::PlantConfig;
 use cdcr_core::trajectory::Task;
-use common::{Client, TOKEN};
+use common::Client;
+use common::daemon::BridgeProcess;
 use serde_json::json;
 
 #[tokio::test]
 async fn a_killed_bridge_keeps_every_sample_older_than_a_second() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("runs.sqlite");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_cdcr-bridge"))
-        .args(["--bind", "127.0.0.1:0", "--web-dir"])
-        .arg(dir.path().join("no-page"))
-        .arg("--db")
-        .arg(&db)
-        .env("CDCR_BRIDGE_TOKEN", TOKEN)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut stdout = BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    stdout.read_line(&mut line).unwrap();
-    let addr = line
-        .split("http://")
-        .nth(1)
-        .and_then(|rest| rest.split('/').next())
-        .unwrap_or_else(|| panic!("no address in {line:?}"))
-        .to_owned();
+    let mut bridge = BridgeProcess::start(dir.path(), &[]);
+    let addr = bridge.addr.clone();
 
     let mut operator = Client::connect(&format!("ws://{addr}/ws")).await;
     operator.hello().await;
@@ -61,8 +42,8 @@ async fn a_killed_bridge_keeps_every_sample_older_than_a_second() {
     let started = Instant::now();
     let received = operator.drain_for(Duration::from_millis(2500)).await;
     let killed_at = Instant::now();
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
+    bridge.child.kill().unwrap(); // SIGKILL
+    bridge.child.wait().unwrap();
     let elapsed = (killed_at - started).as_secs_f64();
 
     // Steps the bridge had reported done more than a second before the kill.

@@ -8,15 +8,13 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use cdcr_core::experiment::{ControllerSpec, ExperimentConfig};
 use cdcr_core::plant::PlantConfig;
 use cdcr_core::trajectory::Task;
-use common::daemon::{Daemon, Sniffer};
-use common::{Client, TOKEN};
+use common::Client;
+use common::daemon::{BridgeProcess, Daemon, Sniffer};
 use serde_json::json;
 
 /// One test at a time: each runs a rig and a bridge, and measures times.
@@ -33,86 +31,45 @@ const CONSUMER_MS: f64 = 100.0;
 /// The host heartbeat's node (the default): frames on 0x77F.
 const HOST_HEARTBEAT: u32 = 0x77F;
 
-/// The bridge binary on the daemon's rig, killed when dropped.
-struct BridgeProcess {
-    child: Child,
-    addr: String,
+/// The bridge binary on the daemon's rig, once it has enabled it.
+struct RigBridge {
+    process: BridgeProcess,
     _dir: tempfile::TempDir,
 }
 
-impl BridgeProcess {
+impl RigBridge {
     fn start(daemon: &Daemon, servo: &str) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let rig_config = dir.path().join("rig.json");
         std::fs::write(&rig_config, json!({ "servo": servo }).to_string()).unwrap();
-        let mut child = Command::new(env!("CARGO_BIN_EXE_cdcr-bridge"))
-            .args(["--bind", "127.0.0.1:0", "--rig"])
-            .arg(format!("socketcand:{}:can0,can1", daemon.addr))
-            .arg("--rig-config")
-            .arg(&rig_config)
-            .arg("--db")
-            .arg(dir.path().join("runs.sqlite"))
-            .arg("--web-dir")
-            .arg(dir.path().join("no-page"))
-            .env("CDCR_BRIDGE_TOKEN", TOKEN)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let mut stdout = BufReader::new(child.stdout.take().unwrap());
-        let mut line = String::new();
-        stdout.read_line(&mut line).unwrap();
-        // Keep reading, so the bridge's later lines never block it.
-        std::thread::spawn(move || for _ in stdout.lines() {});
-        let addr = line
-            .split("http://")
-            .nth(1)
-            .and_then(|rest| rest.split('/').next())
-            .unwrap_or_else(|| panic!("no address in {line:?}"))
-            .to_owned();
+        let process = BridgeProcess::start(
+            dir.path(),
+            &[
+                "--rig".into(),
+                format!("socketcand:{}:can0,can1", daemon.addr).into(),
+                "--rig-config".into(),
+                rig_config.into(),
+            ],
+        );
         let until = Instant::now() + Duration::from_secs(10);
         while !daemon.all_enabled() && Instant::now() < until {
             std::thread::sleep(Duration::from_millis(10));
         }
         assert!(daemon.all_enabled(), "the bridge did not enable the rig");
-        Self {
-            child,
-            addr,
-            _dir: dir,
-        }
-    }
-
-    fn signal(&self, name: &str) {
-        let status = Command::new("kill")
-            .arg(format!("-{name}"))
-            .arg(self.child.id().to_string())
-            .status()
-            .unwrap();
-        assert!(status.success(), "kill -{name}");
-    }
-
-    /// Waits for the process to end, at most `limit`; how long it took.
-    fn wait_exit(&mut self, limit: Duration) -> Option<(Duration, std::process::ExitStatus)> {
-        let started = Instant::now();
-        while started.elapsed() < limit {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                return Some((started.elapsed(), status));
-            }
-            std::thread::sleep(Duration::from_millis(2));
-        }
-        None
+        Self { process, _dir: dir }
     }
 }
 
-impl Drop for BridgeProcess {
-    fn drop(&mut self) {
-        let _ = Command::new("kill")
-            .arg("-CONT")
-            .arg(self.child.id().to_string())
-            .status();
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+impl std::ops::Deref for RigBridge {
+    type Target = BridgeProcess;
+    fn deref(&self) -> &BridgeProcess {
+        &self.process
+    }
+}
+
+impl std::ops::DerefMut for RigBridge {
+    fn deref_mut(&mut self) -> &mut BridgeProcess {
+        &mut self.process
     }
 }
 
@@ -133,7 +90,7 @@ fn drives_stop_by_themselves(signal: &str) {
     let _serial = serial();
     let daemon = Daemon::start(&["--servo", "cia402", "--plant", "lab", "--seed", "2"]);
     let sniffer = Sniffer::start(&daemon.addr, "can0");
-    let bridge = BridgeProcess::start(&daemon, "cia402");
+    let bridge = RigBridge::start(&daemon, "cia402");
     // Alive for two seconds: the drives watch the heartbeat and stay enabled.
     let watched = Instant::now();
     std::thread::sleep(Duration::from_secs(2));
@@ -223,7 +180,7 @@ fn circle(controller: ControllerSpec) -> ExperimentConfig {
 /// SIGINT or SIGTERM in `state`: the bridge stops the rig and ends within a second.
 async fn signal_in(signal: &str, state: State) {
     let mut daemon = Daemon::start(&["--servo", "cia402", "--plant", "lab", "--seed", "5"]);
-    let mut bridge = BridgeProcess::start(&daemon, "cia402");
+    let mut bridge = RigBridge::start(&daemon, "cia402");
     let mut operator = Client::connect(&format!("ws://{}/ws", bridge.addr)).await;
     operator.hello().await;
     operator.acquire().await;

@@ -219,6 +219,78 @@ impl Drop for Daemon {
     }
 }
 
+/// The `cdcr-bridge` binary, run with a run log and no page in `dir` and `args`, the
+/// operator token [`crate::common::TOKEN`]; killed when dropped.
+pub struct BridgeProcess {
+    /// The process.
+    pub child: Child,
+    /// `HOST:PORT` it serves on.
+    pub addr: String,
+}
+
+impl BridgeProcess {
+    /// Starts it and reads its address off its first line.
+    pub fn start(dir: &Path, args: &[std::ffi::OsString]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_cdcr-bridge"))
+            .args(["--bind", "127.0.0.1:0", "--web-dir"])
+            .arg(dir.join("no-page"))
+            .arg("--db")
+            .arg(dir.join("runs.sqlite"))
+            .args(args)
+            .env("CDCR_BRIDGE_TOKEN", super::TOKEN)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let mut stdout = BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        stdout.read_line(&mut line).unwrap();
+        // Keep reading, so the bridge's later lines never block it.
+        std::thread::spawn(move || for _ in stdout.lines() {});
+        let addr = line
+            .split("http://")
+            .nth(1)
+            .and_then(|rest| rest.split('/').next())
+            .unwrap_or_else(|| panic!("no address in {line:?}"))
+            .to_owned();
+        Self { child, addr }
+    }
+
+    /// Sends `signal` (`KILL`, `STOP`, `INT`, `TERM`, …) with `kill`.
+    pub fn signal(&self, signal: &str) {
+        let status = Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(self.child.id().to_string())
+            .status()
+            .unwrap();
+        assert!(status.success(), "kill -{signal}");
+    }
+
+    /// Waits for the process to end, at most `limit`: how long it took, and how it ended.
+    pub fn wait_exit(&mut self, limit: Duration) -> Option<(Duration, std::process::ExitStatus)> {
+        let started = Instant::now();
+        while started.elapsed() < limit {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return Some((started.elapsed(), status));
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        None
+    }
+}
+
+impl Drop for BridgeProcess {
+    fn drop(&mut self) {
+        let _ = Command::new("kill")
+            .arg("-CONT")
+            .arg(self.child.id().to_string())
+            .status();
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
 /// A client on one of the daemon's buses that records every frame with its arrival time.
 pub struct Sniffer {
     frames: Arc<Mutex<Vec<(Instant, CanFrame)>>>,

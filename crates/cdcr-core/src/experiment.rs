@@ -238,19 +238,28 @@ impl ExperimentConfig {
     pub fn reference_and_controller(
         &self,
     ) -> Result<(ReferenceTrajectory, Box<dyn TrackingController>), CoreError> {
-        self.validate()?;
-        let lookahead = self.controller.horizon().prediction + 1;
-        let reference = ReferenceTrajectory::sample_with_lookahead(
-            &self.task,
-            &self.geometry,
-            self.period,
-            self.duration,
-            lookahead,
-        )?;
+        let reference = self.reference()?;
         let controller =
             self.controller
                 .build(self.geometry, self.period, self.controller_seed())?;
         Ok((reference, controller))
+    }
+
+    /// Validates the configuration and samples its reference: the run's steps and the
+    /// controller's look-ahead past the end (what the controller will see, and what a rig
+    /// checks against its limits).
+    ///
+    /// # Errors
+    /// The first invalid parameter.
+    pub fn reference(&self) -> Result<ReferenceTrajectory, CoreError> {
+        self.validate()?;
+        ReferenceTrajectory::sample_with_lookahead(
+            &self.task,
+            &self.geometry,
+            self.period,
+            self.duration,
+            self.controller.horizon().prediction + 1,
+        )
     }
 
     /// The seed of the controller's random stream.

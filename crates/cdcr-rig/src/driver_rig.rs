@@ -603,19 +603,9 @@ impl DriverRig {
         self.drain_imu(now);
     }
 
-    /// Takes in every frame already waiting, without blocking.
+    /// Takes in every frame already waiting, without blocking, and what follows from them.
     fn take_waiting(&mut self, now: Time) {
-        for _ in 0..MAX_FRAMES_AT_ONCE {
-            match self.buses.servo.try_recv() {
-                Ok(Some(frame)) => self.route(&frame, false, now),
-                Ok(None) => break,
-                Err(e) => {
-                    self.bus_failed(&e, now);
-                    break;
-                }
-            }
-        }
-        self.drain_imu(now);
+        self.route_waiting(now);
         self.flush(now);
         self.take_events(now);
     }

@@ -18,7 +18,6 @@
 use cdcr_core::CoreError;
 use cdcr_core::experiment::{ExperimentConfig, Metrics, Plan, Planner, RunLog, StepRecord};
 use cdcr_core::model::STATE_DIM;
-use cdcr_core::trajectory::ReferenceTrajectory;
 
 use crate::error::RigError;
 use crate::rig::{Rig, RigSample};
@@ -70,29 +69,24 @@ impl Observation {
 /// An experiment being run on a rig, one step at a time.
 pub struct RigRun {
     config: ExperimentConfig,
-    reference: ReferenceTrajectory,
+    steps: usize,
     log: RunLog,
     last: Option<RigSample>,
 }
 
 impl RigRun {
-    /// Sets `config` up: validates it and samples the reference (the planner is the caller's:
-    /// [`Planner::new`] with the same configuration).
+    /// Sets `config` up: validates it and counts its steps (the planner is the caller's:
+    /// [`Planner::new`] with the same configuration; the reference a rig checks against its
+    /// limits is [`ExperimentConfig::reference`]).
     ///
     /// # Errors
     /// The first invalid parameter.
     pub fn new(config: ExperimentConfig) -> Result<Self, CoreError> {
-        config.validate()?;
-        let reference = ReferenceTrajectory::sample(
-            &config.task,
-            &config.geometry,
-            config.period,
-            config.duration,
-        )?;
-        let log = RunLog::for_run(&config, reference.steps());
+        let steps = config.reference()?.steps();
+        let log = RunLog::for_run(&config, steps);
         Ok(Self {
             config,
-            reference,
+            steps,
             log,
             last: None,
         })
@@ -104,16 +98,10 @@ impl RigRun {
         &self.config
     }
 
-    /// The sampled reference (the run's steps, without the planner's look-ahead).
-    #[must_use]
-    pub fn reference(&self) -> &ReferenceTrajectory {
-        &self.reference
-    }
-
     /// Steps in the whole run.
     #[must_use]
     pub fn steps(&self) -> usize {
-        self.reference.steps()
+        self.steps
     }
 
     /// The next step to take.

@@ -202,6 +202,137 @@ impl<D: ServoDriver + ?Sized> ServoDriver for Box<D> {
     }
 }
 
+/// The operations of a driver waiting behind the running one: ids, order, and which ones a new
+/// operation ends (a preempting one ends all; one of a kind replaces an older waiting one).
+#[derive(Debug)]
+pub(crate) struct OpQueue<W> {
+    next_id: u64,
+    waiting: std::collections::VecDeque<(OpId, W, bool)>,
+}
+
+/// Operations waiting behind the running one at most.
+const MAX_QUEUED: usize = 4;
+
+impl<W> OpQueue<W> {
+    pub(crate) fn new() -> Self {
+        Self {
+            next_id: 0,
+            waiting: std::collections::VecDeque::new(),
+        }
+    }
+
+    /// Queues `work` (`internal`: the driver's own, not reported); returns its id and the
+    /// operations it ends, with why: all waiting ones and `running` if `preempts`, else an
+    /// older waiting one of the same kind, or the oldest if too many wait. Internal ones are
+    /// left out of the list.
+    pub(crate) fn submit(
+        &mut self,
+        work: W,
+        internal: bool,
+        preempts: bool,
+        same_kind: impl Fn(&W, &W) -> bool,
+        running: Option<(OpId, bool)>,
+    ) -> (OpId, Vec<(OpId, &'static str)>) {
+        self.next_id += 1;
+        let id = OpId(self.next_id);
+        let mut ended = Vec::new();
+        let mut end = |old: OpId, internal: bool, why: &'static str| {
+            if !internal {
+                ended.push((old, why));
+            }
+        };
+        if preempts {
+            const WHY: &str = "preempted by a stop or an enable";
+            if let Some((old, internal)) = running {
+                end(old, internal, WHY);
+            }
+            for (old, _, internal) in self.waiting.drain(..) {
+                end(old, internal, WHY);
+            }
+        } else if let Some(at) = self
+            .waiting
+            .iter()
+            .position(|(_, w, _)| same_kind(w, &work))
+        {
+            if let Some((old, _, internal)) = self.waiting.remove(at) {
+                end(old, internal, "superseded by a newer request");
+            }
+        } else if self.waiting.len() >= MAX_QUEUED
+            && let Some((old, _, internal)) = self.waiting.pop_front()
+        {
+            end(old, internal, "too many requests waiting");
+        }
+        self.waiting.push_back((id, work, internal));
+        (id, ended)
+    }
+
+    /// The next operation to run.
+    pub(crate) fn pop(&mut self) -> Option<(OpId, W, bool)> {
+        self.waiting.pop_front()
+    }
+
+    /// Whether nothing waits.
+    pub(crate) fn is_empty(&self) -> bool {
+        self.waiting.is_empty()
+    }
+
+    /// Whether anything reported waits.
+    pub(crate) fn has_reported(&self) -> bool {
+        self.waiting.iter().any(|(_, _, internal)| !internal)
+    }
+}
+
+/// The blocking adapters' pump: sends what `driver` has to send, then `done` looks at its
+/// events (it returns the awaited outcome, if it came), else waits on `bus` for a frame (no
+/// longer than the driver's next timer, and never longer than `slice`) and runs the timers.
+///
+/// # Errors
+/// A bus error; whatever error the outcome is.
+pub(crate) fn run_blocking<B: crate::bus::CanBus, D: ServoDriver, T>(
+    bus: &mut B,
+    driver: &mut D,
+    now: &dyn Fn() -> Time,
+    slice: Duration,
+    mut done: impl FnMut(&mut D) -> Option<Result<T, RigError>>,
+) -> Result<T, RigError> {
+    loop {
+        while let Some(frame) = driver.poll_transmit() {
+            bus.send(&frame)?;
+        }
+        if let Some(outcome) = done(driver) {
+            return outcome;
+        }
+        let at = now();
+        let wait = driver
+            .poll_timeout()
+            .map_or(slice, |t| t.saturating_sub(at))
+            .min(slice);
+        if let Some(frame) = bus.recv_timeout(wait)? {
+            driver.handle_frame(&frame, now());
+        }
+        driver.handle_timeout(now());
+    }
+}
+
+/// Takes in at most `max` frames already waiting on `bus`, without blocking.
+///
+/// # Errors
+/// A bus error.
+pub(crate) fn take_waiting<B: crate::bus::CanBus, D: ServoDriver>(
+    bus: &mut B,
+    driver: &mut D,
+    now: &dyn Fn() -> Time,
+    max: usize,
+) -> Result<(), RigError> {
+    for _ in 0..max {
+        let Some(frame) = bus.try_recv()? else {
+            break;
+        };
+        driver.handle_frame(&frame, now());
+    }
+    Ok(())
+}
+
 /// A milliseconds figure of a [`Duration`], saturating.
 #[must_use]
 pub(crate) fn millis(d: Duration) -> u64 {

@@ -9,7 +9,9 @@ use super::drive::{Cia402Drive, Cia402Event, Cia402Outcome};
 use super::profile::{Cia402Config, DriveState, object, state_name};
 use crate::bus::CanBus;
 use crate::error::{FrameStats, RigError};
-use crate::servo::{Actuator, OpId, ServoDriver, ServoOp, ServoReading, StopLevel, Time};
+use crate::servo::{
+    Actuator, OpId, ServoDriver, ServoOp, ServoReading, StopLevel, Time, run_blocking, take_waiting,
+};
 
 /// Frames one poll takes off the bus at most (the rest wait for the next).
 const MAX_POLL_FRAMES: usize = 4096;
@@ -89,41 +91,34 @@ impl<B: CanBus> Cia402Servo<B> {
         self.epoch.elapsed()
     }
 
-    fn flush(&mut self) -> Result<(), RigError> {
-        while let Some(frame) = self.drive.poll_transmit() {
-            self.bus.send(&frame)?;
-        }
-        Ok(())
-    }
-
-    fn keep(&mut self, fault: RigError) {
-        if self.faults.len() < MAX_FAULTS {
-            self.faults.push_back(fault);
+    fn keep(faults: &mut VecDeque<RigError>, fault: RigError) {
+        if faults.len() < MAX_FAULTS {
+            faults.push_back(fault);
         }
     }
 
     /// Runs the bus until operation `id` is done.
     fn wait(&mut self, id: OpId) -> Result<Cia402Outcome, RigError> {
-        loop {
-            self.flush()?;
-            while let Some(event) = self.drive.poll_cia402_event() {
-                match event {
-                    Cia402Event::Done { id: done, result } if done == id => return result,
-                    Cia402Event::Done { .. } => {}
-                    Cia402Event::Fault(e) => self.keep(e),
+        let epoch = self.epoch;
+        let faults = &mut self.faults;
+        run_blocking(
+            &mut self.bus,
+            &mut self.drive,
+            &move || epoch.elapsed(),
+            SLICE,
+            |drive| {
+                while let Some(event) = drive.poll_cia402_event() {
+                    match event {
+                        Cia402Event::Done { id: done, result } if done == id => {
+                            return Some(result);
+                        }
+                        Cia402Event::Done { .. } => {}
+                        Cia402Event::Fault(e) => Self::keep(faults, e),
+                    }
                 }
-            }
-            let now = self.now();
-            let wait = self
-                .drive
-                .poll_timeout()
-                .map_or(SLICE, |t| t.saturating_sub(now))
-                .min(SLICE);
-            if let Some(frame) = self.bus.recv_timeout(wait)? {
-                self.drive.handle_frame(&frame, self.now());
-            }
-            self.drive.handle_timeout(self.now());
-        }
+                None
+            },
+        )
     }
 
     fn op(&mut self, op: ServoOp) -> Result<Cia402Outcome, RigError> {
@@ -246,18 +241,20 @@ impl<B: CanBus> Actuator for Cia402Servo<B> {
     }
 
     fn poll(&mut self) -> Result<(), RigError> {
-        for _ in 0..MAX_POLL_FRAMES {
-            let Some(frame) = self.bus.try_recv()? else {
-                break;
-            };
-            let now = self.now();
-            self.drive.handle_frame(&frame, now);
-        }
+        let epoch = self.epoch;
+        take_waiting(
+            &mut self.bus,
+            &mut self.drive,
+            &move || epoch.elapsed(),
+            MAX_POLL_FRAMES,
+        )?;
         self.drive.handle_timeout(self.now());
-        self.flush()?;
+        while let Some(frame) = self.drive.poll_transmit() {
+            self.bus.send(&frame)?;
+        }
         while let Some(event) = self.drive.poll_cia402_event() {
             if let Cia402Event::Fault(e) = event {
-                self.keep(e);
+                Self::keep(&mut self.faults, e);
             }
         }
         if let Some(first) = self.faults.pop_front() {

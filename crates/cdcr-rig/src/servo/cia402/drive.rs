@@ -41,13 +41,12 @@ use super::profile::{
 use crate::error::{BusError, FrameStats, RigError};
 use crate::frame::CanFrame;
 use crate::servo::{
-    Completed, OpId, ServoDriver, ServoEvent, ServoOp, ServoReading, StopLevel, Time, millis,
+    Completed, OpId, OpQueue, ServoDriver, ServoEvent, ServoOp, ServoReading, StopLevel, Time,
+    millis,
 };
 
 /// Events kept at most; beyond it the newest are dropped (the first fault is what matters).
 const MAX_EVENTS: usize = 256;
-/// Operations waiting behind the running one at most.
-const MAX_QUEUED: usize = 4;
 /// Pause between statusword reads while waiting for the drive to change state.
 const STATE_POLL_INTERVAL: Duration = Duration::from_millis(1);
 /// State-machine steps enable takes at most (fault → … → OPERATION ENABLED is five).
@@ -316,9 +315,8 @@ pub struct Cia402Drive {
     last_controlword: Option<u16>,
     reading: ServoReading,
     last_read: Option<(Time, i32)>,
-    next_id: u64,
     job: Option<Job>,
-    queue: VecDeque<(OpId, Work, bool)>,
+    ops: OpQueue<Work>,
     pending: Option<Pending>,
     tx: VecDeque<CanFrame>,
     events: VecDeque<Cia402Event>,
@@ -358,9 +356,8 @@ impl Cia402Drive {
             last_controlword: None,
             reading: ServoReading::default(),
             last_read: None,
-            next_id: 0,
             job: None,
-            queue: VecDeque::new(),
+            ops: OpQueue::new(),
             pending: None,
             tx: VecDeque::new(),
             events: VecDeque::new(),
@@ -456,43 +453,23 @@ impl Cia402Drive {
     }
 
     fn submit(&mut self, work: Work, internal: bool, now: Time) -> OpId {
-        self.next_id += 1;
-        let id = OpId(self.next_id);
-        if work.preempts() {
+        let preempts = work.preempts();
+        let running = if preempts {
             // A stop (or an enable) goes first: whatever ran or waited ends now.
-            if let Some(job) = self.job.take() {
-                self.pending = None;
-                if !job.internal {
-                    self.push_event(Cia402Event::Done {
-                        id: job.id,
-                        result: Err(self.preempted("preempted by a stop")),
-                    });
-                }
-            }
-            for (old, _, internal) in std::mem::take(&mut self.queue) {
-                if !internal {
-                    self.push_event(Cia402Event::Done {
-                        id: old,
-                        result: Err(self.preempted("preempted by a stop")),
-                    });
-                }
-            }
-        } else if let Some(position) = self.queue.iter().position(|(_, w, _)| w.same_kind(&work)) {
-            if let Some((old, _, _)) = self.queue.remove(position) {
-                self.push_event(Cia402Event::Done {
-                    id: old,
-                    result: Err(self.preempted("superseded by a newer request")),
-                });
-            }
-        } else if self.queue.len() >= MAX_QUEUED
-            && let Some((old, _, _)) = self.queue.pop_front()
-        {
+            self.pending = None;
+            self.job.take().map(|job| (job.id, job.internal))
+        } else {
+            None
+        };
+        let (id, ended) = self
+            .ops
+            .submit(work, internal, preempts, Work::same_kind, running);
+        for (old, why) in ended {
             self.push_event(Cia402Event::Done {
                 id: old,
-                result: Err(self.preempted("too many requests waiting")),
+                result: Err(self.preempted(why)),
             });
         }
-        self.queue.push_back((id, work, internal));
         self.drive(now);
         id
     }
@@ -764,7 +741,7 @@ impl Cia402Drive {
                 return;
             }
             let Some(job) = self.job.as_mut() else {
-                let Some((id, work, internal)) = self.queue.pop_front() else {
+                let Some((id, work, internal)) = self.ops.pop() else {
                     return;
                 };
                 self.begin(id, work, internal);
@@ -1627,7 +1604,7 @@ impl ServoDriver for Cia402Drive {
     }
 
     fn is_busy(&self) -> bool {
-        self.job.is_some() || !self.queue.is_empty()
+        self.job.is_some() || !self.ops.is_empty()
     }
 
     fn stop_chain(&self, first: StopLevel) -> Vec<StopLevel> {

@@ -8,7 +8,9 @@ use super::codec::{AlarmBits, Mode, Reply, Request, ScaCodec, ScaConfig};
 use super::drive::{ScaDrive, ScaEvent, ScaOutcome};
 use crate::bus::CanBus;
 use crate::error::{FrameStats, RigError};
-use crate::servo::{Actuator, OpId, ServoDriver, ServoOp, ServoReading, StopLevel, Time};
+use crate::servo::{
+    Actuator, OpId, ServoDriver, ServoOp, ServoReading, StopLevel, Time, run_blocking, take_waiting,
+};
 
 /// Frames one poll takes in at most.
 const MAX_POLL_FRAMES: usize = 256;
@@ -85,38 +87,29 @@ impl<B: CanBus> ScaServo<B> {
         self.epoch.elapsed()
     }
 
-    fn flush(&mut self) -> Result<(), RigError> {
-        while let Some(frame) = self.drive.poll_transmit() {
-            self.bus.send(&frame)?;
-        }
-        Ok(())
-    }
-
     fn wait(&mut self, id: OpId) -> Result<ScaOutcome, RigError> {
-        loop {
-            self.flush()?;
-            while let Some(event) = self.drive.poll_sca_event() {
-                match event {
-                    ScaEvent::Done { id: done, result } if done == id => return result,
-                    ScaEvent::Done { .. } => {}
-                    ScaEvent::Fault(e) => {
-                        if self.faults.len() < MAX_FAULTS {
-                            self.faults.push_back(e);
+        let epoch = self.epoch;
+        let faults = &mut self.faults;
+        run_blocking(
+            &mut self.bus,
+            &mut self.drive,
+            &move || epoch.elapsed(),
+            SLICE,
+            |drive| {
+                while let Some(event) = drive.poll_sca_event() {
+                    match event {
+                        ScaEvent::Done { id: done, result } if done == id => return Some(result),
+                        ScaEvent::Done { .. } => {}
+                        ScaEvent::Fault(e) => {
+                            if faults.len() < MAX_FAULTS {
+                                faults.push_back(e);
+                            }
                         }
                     }
                 }
-            }
-            let now = self.now();
-            let wait = self
-                .drive
-                .poll_timeout()
-                .map_or(SLICE, |t| t.saturating_sub(now))
-                .min(SLICE);
-            if let Some(frame) = self.bus.recv_timeout(wait)? {
-                self.drive.handle_frame(&frame, self.now());
-            }
-            self.drive.handle_timeout(self.now());
-        }
+                None
+            },
+        )
     }
 
     fn op(&mut self, op: ServoOp) -> Result<ScaOutcome, RigError> {
@@ -237,13 +230,13 @@ impl<B: CanBus> Actuator for ScaServo<B> {
     /// alarm word if [`poll_alarms`](ScaConfig::poll_alarms). Between them, only takes in
     /// waiting frames.
     fn poll(&mut self) -> Result<(), RigError> {
-        for _ in 0..MAX_POLL_FRAMES {
-            let Some(frame) = self.bus.try_recv()? else {
-                break;
-            };
-            let now = self.now();
-            self.drive.handle_frame(&frame, now);
-        }
+        let epoch = self.epoch;
+        take_waiting(
+            &mut self.bus,
+            &mut self.drive,
+            &move || epoch.elapsed(),
+            MAX_POLL_FRAMES,
+        )?;
         if let Some(first) = self.faults.pop_front() {
             self.faults.clear();
             return Err(first);

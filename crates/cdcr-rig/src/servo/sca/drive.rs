@@ -28,13 +28,12 @@ use super::codec::{AlarmBits, Mode, Reply, Request, ScaCodec, ScaConfig, ScaScal
 use crate::error::{BusError, FrameStats, RigError};
 use crate::frame::CanFrame;
 use crate::servo::{
-    Completed, OpId, ServoDriver, ServoEvent, ServoOp, ServoReading, StopLevel, Time, millis,
+    Completed, OpId, OpQueue, ServoDriver, ServoEvent, ServoOp, ServoReading, StopLevel, Time,
+    millis,
 };
 
 /// Events kept at most.
 const MAX_EVENTS: usize = 256;
-/// Operations waiting behind the running one at most.
-const MAX_QUEUED: usize = 4;
 
 /// What a finished operation of [`ScaDrive`] produced.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -172,9 +171,8 @@ pub struct ScaDrive {
     /// Whether the driver sends the periodic heartbeat by itself (the rig's use); the blocking
     /// adapter sends it from its `poll`.
     auto_ping: bool,
-    next_id: u64,
     job: Option<Job>,
-    queue: VecDeque<(OpId, Work, bool)>,
+    ops: OpQueue<Work>,
     pending: Option<Pending>,
     tx: VecDeque<CanFrame>,
     events: VecDeque<ScaEvent>,
@@ -202,9 +200,8 @@ impl ScaDrive {
             last_target: None,
             next_ping: None,
             auto_ping: true,
-            next_id: 0,
             job: None,
-            queue: VecDeque::new(),
+            ops: OpQueue::new(),
             pending: None,
             tx: VecDeque::new(),
             events: VecDeque::new(),
@@ -300,45 +297,23 @@ impl ScaDrive {
     }
 
     fn submit(&mut self, work: Work, internal: bool, now: Time) -> OpId {
-        self.next_id += 1;
-        let id = OpId(self.next_id);
-        if work.preempts() {
-            if let Some(job) = self.job.take() {
-                self.pending = None;
-                if !job.internal {
-                    self.push_event(ScaEvent::Done {
-                        id: job.id,
-                        result: Err(self.preempted("preempted by a stop")),
-                    });
-                }
-            }
-            for (old, _, internal) in std::mem::take(&mut self.queue) {
-                if !internal {
-                    self.push_event(ScaEvent::Done {
-                        id: old,
-                        result: Err(self.preempted("preempted by a stop")),
-                    });
-                }
-            }
-        } else if let Some(position) = self.queue.iter().position(|(_, w, _)| w.same_kind(&work)) {
-            if let Some((old, _, internal)) = self.queue.remove(position)
-                && !internal
-            {
-                self.push_event(ScaEvent::Done {
-                    id: old,
-                    result: Err(self.preempted("superseded by a newer request")),
-                });
-            }
-        } else if self.queue.len() >= MAX_QUEUED
-            && let Some((old, _, internal)) = self.queue.pop_front()
-            && !internal
-        {
+        let preempts = work.preempts();
+        let running = if preempts {
+            // A stop (or an enable) goes first: whatever ran or waited ends now.
+            self.pending = None;
+            self.job.take().map(|job| (job.id, job.internal))
+        } else {
+            None
+        };
+        let (id, ended) = self
+            .ops
+            .submit(work, internal, preempts, Work::same_kind, running);
+        for (old, why) in ended {
             self.push_event(ScaEvent::Done {
                 id: old,
-                result: Err(self.preempted("too many requests waiting")),
+                result: Err(self.preempted(why)),
             });
         }
-        self.queue.push_back((id, work, internal));
         self.drive(now);
         id
     }
@@ -528,7 +503,7 @@ impl ScaDrive {
                 return;
             }
             let Some(job) = self.job.as_mut() else {
-                let Some((id, work, internal)) = self.queue.pop_front() else {
+                let Some((id, work, internal)) = self.ops.pop() else {
                     return;
                 };
                 self.begin(id, work, internal, now);
@@ -842,7 +817,7 @@ impl ScaDrive {
                 self.fail(e);
             }
         }
-        if self.auto_ping && self.job.is_none() && self.queue.is_empty() && self.ping_due(now) {
+        if self.auto_ping && self.job.is_none() && self.ops.is_empty() && self.ping_due(now) {
             self.submit(Work::Ping, true, now);
         }
         self.drive(now);
@@ -884,7 +859,7 @@ impl ServoDriver for ScaDrive {
     }
 
     fn poll_timeout(&self) -> Option<Time> {
-        let ping = (self.auto_ping && self.job.is_none() && self.queue.is_empty())
+        let ping = (self.auto_ping && self.job.is_none() && self.ops.is_empty())
             .then(|| self.next_ping.unwrap_or_default());
         match (self.pending.as_ref().map(|p| p.deadline), ping) {
             (Some(a), Some(b)) => Some(a.min(b)),
@@ -914,8 +889,7 @@ impl ServoDriver for ScaDrive {
     }
 
     fn is_busy(&self) -> bool {
-        self.job.as_ref().is_some_and(|j| !j.internal)
-            || self.queue.iter().any(|(_, _, internal)| !internal)
+        self.job.as_ref().is_some_and(|j| !j.internal) || self.ops.has_reported()
     }
 
     /// Power off is the protocol's only stop: it is sent, and sent once more if not confirmed.
