@@ -62,6 +62,7 @@ fn server_examples_are_server_messages() {
         ErrorCode::InvalidConfig,
         ErrorCode::Rig,
         ErrorCode::Busy,
+        ErrorCode::TooSlow,
         ErrorCode::ShuttingDown,
         ErrorCode::Internal,
     ] {

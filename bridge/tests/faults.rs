@@ -6,8 +6,9 @@
 //! Each scenario prints its figures. In each:
 //! - the fault is detected within its documented bound (`docs/rig.md`, "Faults"): a silent
 //!   drive by its heartbeat (CiA 402: 100 ms + 30 ms over socketcand) or two missed replies
-//!   (SCA: 2 × 50 ms), a silent IMU by its silence limit (130 ms), an emergency at once, an
-//!   SCA alarm by the next alarm poll (100 ms), an overrun after three late ticks;
+//!   (SCA: 2 × 50 ms and a period), a silent IMU by its silence limit (100 ms + 30 ms), an
+//!   emergency at once, an SCA alarm by the next alarm poll (100 ms), an overrun after three
+//!   late ticks; asserted with a margin for a loaded machine (180 ms for the silences);
 //! - every other drive receives a stop and leaves its enabled state within 100 ms of the
 //!   detection;
 //! - an operator e-stop sent during the fault is executed within one period + 50 ms;
@@ -328,10 +329,12 @@ async fn drive_silenced(servo: ServoProtocol, mode: Mode) -> Outcome {
     }
     let injected = s.daemon.command("silence servo 2");
     let bound = match servo {
-        // The heartbeat timeout (100 ms + 30 ms over socketcand), a service interval, margin.
-        ServoProtocol::Cia402 => 200.0,
-        // Two replies missed (2 × (20 + 30) ms), margin.
-        ServoProtocol::Sca => 200.0,
+        // The heartbeat timeout (100 ms + 30 ms over socketcand), a service interval, margin
+        // for a loaded machine.
+        ServoProtocol::Cia402 => 180.0,
+        // Two replies missed (2 × (20 + 30) ms) and a period, or the heartbeat's reply (50 ms)
+        // while idle between ticks; margin.
+        ServoProtocol::Sca => 180.0,
     };
     let fault = fault_event(&mut s.operator, injected, true, Duration::from_secs(3)).await?;
     let result = after_fault(&mut s, injected, &fault, Some(2), PERIOD, &mut figures).await;
@@ -374,7 +377,7 @@ async fn imu_silenced() -> Outcome {
     );
     // The silence limit, 100 ms + 30 ms over socketcand, and margin.
     ensure!(
-        fault.detection_ms <= 200.0,
+        fault.detection_ms <= 180.0,
         "detected after {:.1} ms",
         fault.detection_ms
     );
@@ -607,7 +610,7 @@ async fn estop_latency(servo: ServoProtocol) -> Outcome {
         let _ = write!(
             figures,
             "{}: stop at the last of four drives median {:.1} ms, max {:.1} ms (ack median \
-             {:.1} ms, max {:.1} ms; the slow drive sent a stronger stop in {escalated} of 20); ",
+             {:.1} ms, max {:.1} ms; the slow drive got a stronger stop in {escalated} of 20); ",
             if slow {
                 "servo 2 answering 500 ms late"
             } else {

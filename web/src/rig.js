@@ -4,7 +4,10 @@
 // releases the operator lease with the token, runs the page's current experiment on the rig
 // while the browser simulates the same configuration in its own worker (prediction against
 // measurement: a second robot in the 3D view and a plot), stops, e-stops (the button or
-// Escape, for anyone) and resets the e-stop; it reconnects by itself with backoff.
+// Escape, for anyone) and resets the e-stop; it reconnects by itself with backoff. Below, what
+// the rig's devices are doing: each device's state and silence, why the e-stop is latched, how
+// the latest stop of the drives went (what each drive was sent, whether it confirmed), the
+// rig's start-up notes and the bus frames nobody claimed.
 //
 // State for the tests: window.cdcrRig.
 import uPlot from "uplot";
@@ -17,6 +20,12 @@ const HEARTBEAT_MS = 100; // while operator (rig-link.js): well under the bridge
 const ALIVE_MS = 100; // the page tells the link it is alive this often
 const BACKOFF_MS = [500, 1000, 2000, 4000, 8000];
 const DRAW_MS = 100; // redraw the robots and the texts at most this often
+const SILENT_SHOWN_S = 0.05; // a device's silence is shown from this age on
+const STOP_LEVELS = { quick_stop: "quick stop", disable: "disable", nmt_stop: "NMT stop" };
+// What to do about a refusal, beside the bridge's reason.
+const ERROR_HINTS = {
+  too_slow: "The bridge timed the controller on its own computer before moving the rig: choose a longer sampling period T, or fewer particles N or iterations (or shorter horizons) in the form above, and run again.",
+};
 const PLOT_MS = 250; // and the plot
 
 const $ = (id) => document.getElementById(id);
@@ -47,6 +56,11 @@ const rig = {
   tip: null,
   run: null, // the run in the plot: {id, period, steps, measured: [], tips: [], predicted, config}
   lastError: "",
+  errors: [], // the errors shown, newest last (at most 20): {at, message}
+  estopReason: null, // why the e-stop is latched (hello, telemetry)
+  notes: [], // what the rig's start-up found (hello, telemetry)
+  health: null, // telemetry's health: {devices, faults, stop, foreign_frames, malformed_frames}
+  stopReport: null, // the latest stop of the drives: {report, current} (current: still in telemetry)
   reconnectInMs: null,
   log: [], // events received, newest last (at most 50)
 };
@@ -134,11 +148,27 @@ function build(section) {
       <div>
         <button id="rig-estop" type="button" class="rig-estop" title="Escape also e-stops">E-STOP <small>(Esc)</small></button>
         <p class="rig-line" id="rig-estop-state"></p>
+        <p class="rig-line" id="rig-estop-reason" hidden></p>
       </div>
       <div>
         <p class="rig-line" id="rig-status"></p>
         <p class="rig-line legend-inline"><span><i style="background:${RIG_COLOR}"></i>rig (measured)</span>
           <span><i style="background:${PREDICTED_COLOR}"></i>browser prediction</span></p>
+      </div>
+    </div>
+    <div class="rig-health" id="rig-health" hidden>
+      <div>
+        <h3 id="rig-devices-title">Devices</h3>
+        <ul id="rig-devices" class="rig-devices" aria-labelledby="rig-devices-title"></ul>
+        <details id="rig-faults" hidden><summary>faults since the last enable (<span id="rig-faults-count">0</span>)</summary>
+          <ol id="rig-faults-list"></ol></details>
+        <details id="rig-notes" hidden><summary>start-up notes (<span id="rig-notes-count">0</span>)</summary>
+          <ul id="rig-notes-list"></ul></details>
+        <p class="rig-small" id="rig-frames"></p>
+      </div>
+      <div>
+        <h3 id="rig-stop-title">Latest stop of the drives</h3>
+        <div id="rig-stop-report" aria-labelledby="rig-stop-title"></div>
       </div>
     </div>
     <div id="rig-plot"></div>
@@ -150,6 +180,10 @@ function build(section) {
       plane α at bounded rates (the bridge refuses targets beyond the rig's limits). The bridge checks every command against the
       rig's limits; the operator's page sends a heartbeat every ${HEARTBEAT_MS} ms, and the rig stops by
       itself when they stop (the page closed, frozen for a second or cut off). Anyone may e-stop; only the operator resets it.</p>
+      <p>The bridge watches every device: a servo or the IMU that falls silent, raises an alarm or
+      leaves its state stops every drive and latches the e-stop. Each drive is sent a stop; one that
+      does not confirm it in time is sent the next stronger one (quick stop, then disable, then a
+      CAN NMT stop). The e-stop cannot be reset while a device is still failing.</p>
     </aside>`;
   $("rig-token").value = urlToken;
   $("rig-take").onclick = () => {
@@ -255,6 +289,9 @@ function receive(m) {
       rig.role = m.role;
       rig.operator = m.operator;
       rig.estop = m.estop_latched;
+      rig.estopReason = m.estop_reason ?? null;
+      if (!rig.estop) rig.estopInfo = null;
+      rig.notes = Array.isArray(m.notes) ? m.notes : [];
       rig.connection = "connected";
       alive();
       break;
@@ -270,7 +307,10 @@ function receive(m) {
       const sent = pending.get(m.id);
       pending.delete(m.id);
       const what = sent ? `${sent.type} refused` : "The bridge refused a message";
-      setError(`${what} (${m.code}): ${m.reason}`);
+      // A reason that repeats its code ("rig: rig: …") reads once.
+      const reason = String(m.reason ?? "").replace(new RegExp(`^${m.code}: `), "");
+      const hint = ERROR_HINTS[m.code];
+      setError(`${what} (${m.code}): ${reason}${hint ? ` ${hint}` : ""}`);
       break;
     }
     case "telemetry":
@@ -302,6 +342,11 @@ function event(m) {
       break;
     case "estop_reset":
       rig.estop = false;
+      rig.estopInfo = null;
+      rig.estopReason = null;
+      break;
+    case "stop_report":
+      if (m.report) rig.stopReport = { report: m.report, current: true, atUnixS: m.at_unix_s ?? null };
       break;
     case "fault":
       setError(`Rig fault: ${m.reason}`);
@@ -327,6 +372,18 @@ function telemetry(t) {
   rig.ageMs = age >= 0 && age < 60_000 ? age : null;
   rig.mode = t.mode;
   rig.estop = t.estop_latched;
+  if (!rig.estop) rig.estopInfo = null;
+  rig.estopReason = t.estop_reason ?? null;
+  if (Array.isArray(t.notes)) rig.notes = t.notes;
+  rig.health = t.health ?? null;
+  // The latest stop: the rig reports it until it is enabled again; after that the panel keeps
+  // the last one it saw, marked as earlier.
+  if (t.health?.stop) {
+    const same = rig.stopReport?.current && rig.stopReport.report.started_at === t.health.stop.started_at;
+    rig.stopReport = { report: t.health.stop, current: true, atUnixS: same ? rig.stopReport.atUnixS : null };
+  } else if (rig.stopReport?.current) {
+    rig.stopReport = { ...rig.stopReport, current: false };
+  }
   rig.operator = t.operator;
   rig.role = t.operator !== null && t.operator === rig.clientId ? "operator" : "viewer";
   rig.wasOperator = rig.role === "operator";
@@ -418,6 +475,10 @@ function makePredictor() {
 
 function setError(message) {
   rig.lastError = message;
+  if (message) {
+    rig.errors.push({ at: Date.now(), message });
+    if (rig.errors.length > 20) rig.errors.shift();
+  }
   const el = $("rig-error");
   if (!el) return;
   el.textContent = message;
@@ -458,10 +519,14 @@ function draw() {
   for (const id of ["rig-take", "rig-release", "rig-run", "rig-stop", "rig-reset", "rig-estop"]) $(id).disabled = !connected;
   $("rig-release").disabled = !connected || rig.role !== "operator";
   $("rig-estop-state").textContent = rig.estop
-    ? `E-STOP latched${rig.estopInfo ? ` (by client ${rig.estopInfo.by ?? "the bridge"}, actuators off in ${fmt(rig.estopInfo.latency_us, 0)} µs)` : ""}: the operator resets it`
+    ? `E-STOP latched${rig.estopInfo ? ` (by ${rig.estopInfo.by != null ? `client ${rig.estopInfo.by}` : "the bridge"}, actuators off in ${fmt(rig.estopInfo.latency_us, 0)} µs)` : ""}: the operator resets it`
     : connected ? "e-stop clear" : "";
   $("rig-estop-state").classList.toggle("latched", rig.estop);
+  const reason = rig.estop && rig.estopReason ? `why: ${rig.estopReason}` : "";
+  setText($("rig-estop-reason"), reason);
+  $("rig-estop-reason").hidden = !reason;
   drawStatus();
+  drawHealth();
   drawRobots();
   if (performance.now() - lastPlot >= PLOT_MS) drawPlot();
   else queueDraw();
@@ -481,6 +546,135 @@ function drawStatus() {
   }
   if (rig.fault) text += `; fault: ${rig.fault}`;
   $("rig-status").textContent = text;
+}
+
+// Sets an element's text only when it changed (the panel redraws ten times a second).
+function setText(el, text) {
+  if (el.textContent !== text) el.textContent = text;
+}
+
+const seconds = (s) => (s < 1 ? `${Math.round(s * 1000)} ms` : `${fmt(s, 1)} s`);
+const levelName = (level) => STOP_LEVELS[level] ?? String(level);
+
+function element(tag, text, className) {
+  const el = document.createElement(tag);
+  if (text !== undefined) el.textContent = text;
+  if (className) el.className = className;
+  return el;
+}
+
+// What each list was last built from: a list is rebuilt only when that changes, its texts
+// are updated in place.
+const built = { devices: null, faults: null, notes: null, stop: null };
+
+// The devices, the faults, the start-up notes, the frame counters and the latest stop.
+function drawHealth() {
+  const connected = rig.connection === "connected";
+  const health = rig.health;
+  const devices = Array.isArray(health?.devices) ? health.devices : [];
+  const faults = Array.isArray(health?.faults) ? health.faults : [];
+  const stop = rig.stopReport;
+  $("rig-health").hidden = !(devices.length || stop || rig.notes.length);
+  setText($("rig-devices-title"), connected ? "Devices" : "Devices (as last seen: not connected)");
+
+  const list = $("rig-devices");
+  const names = devices.map((d) => d.device).join("\n");
+  if (names !== built.devices) {
+    built.devices = names;
+    list.replaceChildren(...devices.map((d) => {
+      const li = element("li");
+      li.dataset.device = d.device;
+      li.append(element("span", "", "rig-dev-state"), " ", element("span", d.device, "rig-dev-name"), element("span", "", "rig-dev-detail"));
+      return li;
+    }));
+  }
+  devices.forEach((d, i) => {
+    const li = list.children[i];
+    const ok = d.ok !== false;
+    if (li.dataset.ok !== String(ok)) {
+      li.dataset.ok = String(ok);
+      li.classList.toggle("fault", !ok);
+    }
+    setText(li.children[0], ok ? "ok" : "FAULT");
+    const detail = [];
+    if (!ok) detail.push(d.fault ?? "failed");
+    if (d.silent_s === null || d.silent_s === undefined) detail.push("not heard yet");
+    else if (d.silent_s > SILENT_SHOWN_S) detail.push(`silent for ${seconds(d.silent_s)}`);
+    setText(li.children[2], detail.length ? ` — ${detail.join("; ")}` : "");
+  });
+
+  const faultsKey = JSON.stringify(faults);
+  if (faultsKey !== built.faults) {
+    built.faults = faultsKey;
+    $("rig-faults").hidden = !faults.length;
+    $("rig-faults-count").textContent = String(faults.length);
+    $("rig-faults-list").replaceChildren(...faults.map((f) =>
+      element("li", `${f.device} (${f.kind}) at rig time ${fmt(f.at, 2)} s: ${f.detail}`)));
+  }
+
+  const notesKey = rig.notes.join("\n");
+  if (notesKey !== built.notes) {
+    built.notes = notesKey;
+    $("rig-notes").hidden = !rig.notes.length;
+    $("rig-notes-count").textContent = String(rig.notes.length);
+    $("rig-notes-list").replaceChildren(...rig.notes.map((n) => element("li", n)));
+  }
+
+  setText($("rig-frames"), health
+    ? `frames on the rig's buses: ${health.foreign_frames ?? 0} foreign (no device's), ${health.malformed_frames ?? 0} malformed`
+    : "");
+
+  const stopKey = stop ? JSON.stringify(stop) : "";
+  if (stopKey !== built.stop) {
+    built.stop = stopKey;
+    drawStopReport(stop);
+  }
+}
+
+// How the latest stop of the drives went: what each was sent, and what it confirmed when.
+function drawStopReport(stop) {
+  const box = $("rig-stop-report");
+  box.replaceChildren();
+  if (!stop) {
+    delete box.dataset.done;
+    delete box.dataset.confirmed;
+    delete box.dataset.cause;
+    box.append(element("p", "none since the rig was enabled", "rig-line"));
+    return;
+  }
+  const r = stop.report;
+  const drives = Array.isArray(r.drives) ? r.drives : [];
+  box.dataset.cause = r.cause;
+  box.dataset.done = String(!!r.done);
+  box.dataset.confirmed = String(!!r.confirmed);
+  box.dataset.current = String(stop.current);
+  const unconfirmed = drives.filter((d) => !d.confirmed).map((d) => d.device);
+  const cause = { estop: "E-stop", fault: "Fault stop" }[r.cause] ?? `Stop (${r.cause})`;
+  const when = stop.atUnixS ? ` at ${new Date(stop.atUnixS * 1000).toLocaleTimeString()}` : "";
+  const outcome = r.confirmed ? "every drive confirmed"
+    : `${unconfirmed.length} of ${drives.length} ${r.done ? "did not confirm" : "not confirmed yet"}: ${unconfirmed.join(", ")}`;
+  box.append(element("p",
+    `${cause}${when} (rig time ${fmt(r.started_at, 2)} s)${stop.current ? "" : ", before the rig was enabled again"}${r.done ? "" : ", in progress"}: ${outcome}.`,
+    "rig-line"));
+  const ul = element("ul", undefined, "rig-stop-drives");
+  for (const d of drives) {
+    const li = element("li");
+    li.dataset.device = d.device;
+    li.dataset.confirmed = String(!!d.confirmed);
+    const sent = (d.sent ?? []).map(levelName).join(" → ") || "nothing sent";
+    li.append(`${d.device}: ${sent}, `);
+    if (d.confirmed) {
+      li.append(`confirmed ${levelName(d.confirmed)}${Number.isFinite(d.confirmed_after_ms) ? ` after ${fmt(d.confirmed_after_ms, 1)} ms` : ""}`);
+    } else {
+      li.classList.add("unconfirmed");
+      li.append(element("strong", r.done ? "not confirmed" : "not confirmed yet"));
+    }
+    ul.append(li);
+  }
+  box.append(ul);
+  if (r.done && !r.confirmed) {
+    box.append(element("p", "A drive that did not confirm its stop may still be powered: check it, and use the rig's hardware stop if it moves.", "rig-warning"));
+  }
 }
 
 // The distance between the measured and predicted tips at the run's current step, cm.

@@ -1,11 +1,14 @@
 // End to end: the page's Rig panel against a real cdcr-bridge (`--rig sim`) in headless
 // Chromium. Builds nothing: expects the bridge at $CDCR_BRIDGE_BIN (default
 // target/release/cdcr-bridge; skipped when that default is missing and the variable is unset)
-// and web/pkg/ and web/node_modules/ built, as scripts/test-web.sh does.
+// and web/pkg/ and web/node_modules/ built, as scripts/test-web.sh does. The device-fault test
+// also needs the simulated rig daemon at $CDCR_SOCKETCAND_BIN (default
+// target/release/cdcr-socketcand, skipped the same way): the bridge drives its CiA 402 drives
+// over socketcand, and the test silences one of them through the daemon's stdin.
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
 import { spawn } from "node:child_process";
-import { existsSync, mkdtempSync, rmSync } from "node:fs";
+import { existsSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import { fileURLToPath } from "node:url";
@@ -15,13 +18,17 @@ import { serve } from "./serve.mjs";
 const repo = fileURLToPath(new URL("../..", import.meta.url));
 const bin = process.env.CDCR_BRIDGE_BIN ?? join(repo, "target/release/cdcr-bridge");
 const skip = !process.env.CDCR_BRIDGE_BIN && !existsSync(bin) ? `no bridge at ${bin} (build it, or set CDCR_BRIDGE_BIN)` : false;
+const daemonBin = process.env.CDCR_SOCKETCAND_BIN ?? join(repo, "target/release/cdcr-socketcand");
+const skipDaemon = skip || (!process.env.CDCR_SOCKETCAND_BIN && !existsSync(daemonBin)
+  ? `no cdcr-socketcand at ${daemonBin} (build it, or set CDCR_SOCKETCAND_BIN)` : false);
 const TOKEN = `rig-test-${process.pid}-${Date.now()}`;
 
 let browser, bridge, page, context, dir;
 
-// Starts the bridge on `bind`; resolves to {child, url} once it prints its address.
-function startBridge(bind) {
-  const child = spawn(bin, ["--rig", "sim", "--bind", bind, "--db", join(dir, "runs.sqlite"), "--web-dir", join(repo, "web")], {
+// Starts the bridge on `bind` (on `rig`, flags); resolves to {child, url} once it prints its
+// address.
+function startBridge(bind, rig = ["--rig", "sim"], db = join(dir, "runs.sqlite")) {
+  const child = spawn(bin, [...rig, "--bind", bind, "--db", db, "--web-dir", join(repo, "web")], {
     env: { ...process.env, CDCR_BRIDGE_TOKEN: TOKEN, RUST_LOG: "warn" },
     stdio: ["ignore", "pipe", "pipe"],
   });
@@ -39,8 +46,8 @@ function startBridge(bind) {
   });
 }
 
-async function killBridge() {
-  const { child } = bridge;
+async function killBridge(which = bridge) {
+  const { child } = which;
   if (child.exitCode !== null || child.signalCode !== null) return;
   const exited = new Promise((resolve) => child.once("exit", resolve));
   child.kill("SIGKILL");
@@ -216,4 +223,157 @@ test("the bridge killed and restarted: the panel reconnects and says so", { skip
   await page.waitForFunction(() => document.getElementById("rig").dataset.connection === "connected", null, { timeout: 20_000 });
   assert.match(await page.locator("#rig-connection").textContent(), /connected/);
   await page.waitForFunction(() => /round trip/.test(document.getElementById("rig-latency").textContent), null, { timeout: 5_000 });
+});
+
+// `cdcr-socketcand --sim --servo cia402`: a simulated rig in another process whose devices fail
+// on command. Resolves to {child, addr, command, kill}: `command(line)` writes a fault command
+// to its stdin and resolves once it answers `ok LINE`.
+function startDaemon() {
+  const child = spawn(daemonBin, ["--listen", "127.0.0.1:0", "--sim", "--servo", "cia402"], { stdio: ["pipe", "pipe", "pipe"] });
+  let stderr = "";
+  child.stderr.on("data", (d) => { stderr += d; });
+  let out = "";
+  const waiting = []; // [{line, resolve, reject}]
+  child.stdout.on("data", (d) => {
+    out += d;
+    for (const w of waiting.splice(0)) {
+      if (out.includes(`ok ${w.line}\n`)) w.resolve();
+      else if (out.includes(`error ${w.line}`)) w.reject(new Error(`the daemon refused ${w.line}: ${out}`));
+      else waiting.push(w);
+    }
+  });
+  const command = (line) => new Promise((resolve, reject) => {
+    const timer = setTimeout(() => reject(new Error(`the daemon did not answer ${line} in 2 s: ${out}${stderr}`)), 2_000);
+    waiting.push({ line, resolve: () => { clearTimeout(timer); resolve(); }, reject: (e) => { clearTimeout(timer); reject(e); } });
+    child.stdin.write(`${line}\n`);
+  });
+  const kill = async () => {
+    if (child.exitCode !== null || child.signalCode !== null) return;
+    const exited = new Promise((resolve) => child.once("exit", resolve));
+    child.kill("SIGKILL");
+    await exited;
+  };
+  return new Promise((resolve, reject) => {
+    const timer = setTimeout(() => reject(new Error(`the daemon did not start in 10 s: ${stderr}`)), 10_000);
+    const first = () => {
+      const m = out.match(/^listening (\S+)\n/);
+      if (!m) return;
+      clearTimeout(timer);
+      child.stdout.off("data", first);
+      resolve({ child, addr: m[1], command, kill });
+    };
+    child.stdout.on("data", first);
+    child.on("exit", (code) => { clearTimeout(timer); reject(new Error(`the daemon exited (${code}): ${stderr}`)); });
+  });
+}
+
+// The panel's device list and latest stop, as shown.
+const healthShown = (p) => p.evaluate(() => {
+  const devices = [...document.querySelectorAll("#rig-devices li")].map((li) => ({ device: li.dataset.device, ok: li.dataset.ok, text: li.textContent }));
+  const box = document.getElementById("rig-stop-report");
+  const drives = [...box.querySelectorAll("li")].map((li) => ({ device: li.dataset.device, confirmed: li.dataset.confirmed, text: li.textContent }));
+  return {
+    devices, drives, stopDone: box.dataset.done, stopCause: box.dataset.cause, stopText: box.textContent,
+    estop: document.getElementById("rig").dataset.estop,
+    estopState: document.getElementById("rig-estop-state").textContent,
+    reason: document.getElementById("rig-estop-reason").textContent,
+    reasonHidden: document.getElementById("rig-estop-reason").hidden,
+    frames: document.getElementById("rig-frames").textContent,
+  };
+});
+
+// Waits for `fn` in page `p`; on a timeout, the error says what the panel showed.
+async function waitShown(p, what, fn, arg, timeout) {
+  try {
+    await p.waitForFunction(fn, arg, { timeout });
+  } catch (e) {
+    const shown = await healthShown(p).catch(() => null);
+    const state = await p.evaluate(() => ({ errors: window.cdcrRig.errors, faults: window.cdcrRig.health?.faults })).catch(() => null);
+    throw new Error(`${what}: ${e.message}\nthe panel showed ${JSON.stringify(shown, null, 1)}\n${JSON.stringify(state, null, 1)}`);
+  }
+}
+
+const allDevicesOk = () => {
+  const items = [...document.querySelectorAll("#rig-devices li")];
+  return items.length === 5 && items.every((li) => li.dataset.ok === "true");
+};
+
+test("a drive falls silent: the panel shows the device, the e-stop's reason and the stop report", { skip: skipDaemon }, async () => {
+  const daemon = await startDaemon();
+  const own = { bridge: null, context: null };
+  try {
+    const rigConfig = join(dir, "rig-cia402.json");
+    writeFileSync(rigConfig, JSON.stringify({ servo: "cia402" }));
+    own.bridge = await startBridge("127.0.0.1:0", ["--rig", `socketcand:${daemon.addr}:can0,can1`, "--rig-config", rigConfig], join(dir, "faults.sqlite"));
+    own.context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
+    const p = await own.context.newPage();
+    p.on("pageerror", (e) => console.error("page error:", e));
+    await p.goto(own.bridge.url);
+    await p.waitForFunction(() => document.body.dataset.state === "idle", null, { timeout: 30_000 });
+    await p.waitForFunction(() => document.getElementById("rig").dataset.connection === "connected", null, { timeout: 15_000 });
+    // Every device is heard and ok: the four drives, then the IMU.
+    await waitShown(p, "every device ok at the start", allDevicesOk, null, 10_000);
+    const before = await healthShown(p);
+    assert.deepEqual(before.devices.map((d) => d.device), ["CiA 402 node 1", "CiA 402 node 2", "CiA 402 node 3", "CiA 402 node 4", "MTi"]);
+    for (const d of before.devices) assert.match(d.text, /^ok /, d.text);
+    assert.equal(before.estop, "false");
+    assert.equal(before.reasonHidden, true);
+    assert.match(before.frames, /0 foreign .*0 malformed/);
+    // The operator's token, for the reset.
+    await p.fill("#rig-token", TOKEN);
+    await p.click("#rig-take");
+    await p.waitForFunction(() => document.getElementById("rig").dataset.role === "operator", null, { timeout: 5_000 });
+
+    await daemon.command("silence servo 2");
+    await waitShown(p, "node 2's fault shown", () => {
+      const node2 = document.querySelector('#rig-devices li[data-device="CiA 402 node 2"]');
+      const box = document.getElementById("rig-stop-report");
+      return node2?.dataset.ok === "false" && document.getElementById("rig").dataset.estop === "true"
+        && !document.getElementById("rig-estop-reason").hidden && box.dataset.done === "true";
+    }, null, 5_000);
+    const after = await healthShown(p);
+    const node2 = after.devices.find((d) => d.device === "CiA 402 node 2");
+    assert.match(node2.text, /^FAULT CiA 402 node 2 — .*silent/, node2.text);
+    for (const d of after.devices.filter((d) => d.device !== "CiA 402 node 2")) assert.equal(d.ok, "true", d.text);
+    assert.match(after.estopState, /E-STOP latched/);
+    assert.match(after.reason, /node 2/, after.reason);
+    assert.equal(after.stopCause, "fault");
+    assert.equal(after.drives.length, 4);
+    for (const d of after.drives) {
+      if (d.device === "CiA 402 node 2") {
+        assert.equal(d.confirmed, "false", d.text);
+        assert.match(d.text, /^CiA 402 node 2: quick stop → .*, not confirmed$/, d.text);
+      } else {
+        assert.equal(d.confirmed, "true", d.text);
+        assert.match(d.text, /, confirmed (quick stop|disable|NMT stop)/, d.text);
+      }
+    }
+    assert.match(after.stopText, /1 of 4 did not confirm: CiA 402 node 2/);
+    assert.equal(await p.locator("#rig-stop-report li.unconfirmed").count(), 1);
+
+    // The e-stop cannot be reset while node 2 is silent: the refusal is shown.
+    const errors = await p.evaluate(() => window.cdcrRig.errors.length);
+    await p.click("#rig-reset");
+    await waitShown(p, "the reset refused", (n) => window.cdcrRig.errors.slice(n).some((e) => /^reset_estop refused/.test(e.message)), errors, 5_000);
+    const refusal = await p.evaluate((n) => window.cdcrRig.errors.slice(n).find((e) => /^reset_estop refused/.test(e.message)).message, errors);
+    assert.match(refusal, /node 2/, refusal);
+    assert.equal(await p.locator("#rig-error").isVisible(), true);
+    assert.equal(await p.evaluate(() => document.getElementById("rig").dataset.estop), "true");
+
+    // Node 2 back: the reset enables the rig again, and every device is ok.
+    await daemon.command("restore servo 2");
+    await p.waitForTimeout(500);
+    await p.click("#rig-reset");
+    await waitShown(p, "the e-stop reset", () => document.getElementById("rig").dataset.estop === "false", null, 5_000);
+    await waitShown(p, "every device ok after the reset", allDevicesOk, null, 5_000);
+    const reset = await healthShown(p);
+    assert.equal(reset.reasonHidden, true);
+    assert.doesNotMatch(reset.estopState, /latched/);
+    // The stop that was reported stays in view, marked as before the reset.
+    assert.match(reset.stopText, /before the rig was enabled again/);
+  } finally {
+    await own.context?.close();
+    if (own.bridge) await killBridge(own.bridge);
+    await daemon.kill();
+  }
 });

@@ -15,7 +15,8 @@
 //! every IMU reading that arrived is handed to the estimator with the sensor's own sample time
 //! mapped onto the host clock, and the estimator gives the state.
 //!
-//! Faults: a servo that misses [`DriverRigConfig::timeouts_to_fault`] replies in a row, or
+//! Faults: a servo that misses [`DriverRigConfig::timeouts_to_fault`] replies in a row (with no
+//! frame of its own in between), or
 //! whose driver reports an alarm, an emergency, a reboot or a lost heartbeat; an IMU silent
 //! beyond its limit or reporting an error; a bus that fails. The rig then stops every drive at
 //! once ([`StopCause::Fault`]: quick stop where the protocol has one), each drive that does not
@@ -458,7 +459,9 @@ impl DriverRig {
             return;
         }
         if let Some(i) = self.servos.iter().position(|s| s.accepts(frame)) {
+            // Heard from: whatever timed out before, it is not silent.
             self.tracks[i].last_heard = Some(now);
+            self.tracks[i].timeouts = 0;
             self.servos[i].handle_frame(frame, now);
         } else if self.buses.imu.is_none() && self.imu.accepts(frame) {
             self.imu.handle_frame(frame, now);
@@ -664,7 +667,6 @@ impl DriverRig {
         }
         match result {
             Ok(completed) => {
-                self.tracks[i].timeouts = 0;
                 if let Completed::Reading(r) = completed {
                     self.readings[i] = r;
                     self.encoders[i] = self.config.spools[i].cable(r.position);
