@@ -20,13 +20,13 @@ const HEARTBEAT_MS = 100; // while operator (rig-link.js): well under the bridge
 const ALIVE_MS = 100; // the page tells the link it is alive this often
 const BACKOFF_MS = [500, 1000, 2000, 4000, 8000];
 const DRAW_MS = 100; // redraw the robots and the texts at most this often
+const PLOT_MS = 250; // and the plot
 const SILENT_SHOWN_S = 0.05; // a device's silence is shown from this age on
 const STOP_LEVELS = { quick_stop: "quick stop", disable: "disable", nmt_stop: "NMT stop" };
 // What to do about a refusal, beside the bridge's reason.
 const ERROR_HINTS = {
-  too_slow: "The bridge timed the controller on its own computer before moving the rig: choose a longer sampling period T, or fewer particles N or iterations (or shorter horizons) in the form above, and run again.",
+  too_slow: "The rig did not move: the bridge timed this controller on its own computer first. In the form above, a longer sampling period T, fewer particles N or iterations, or shorter horizons make its step fit.",
 };
-const PLOT_MS = 250; // and the plot
 
 const $ = (id) => document.getElementById(id);
 
@@ -60,7 +60,7 @@ const rig = {
   estopReason: null, // why the e-stop is latched (hello, telemetry)
   notes: [], // what the rig's start-up found (hello, telemetry)
   health: null, // telemetry's health: {devices, faults, stop, foreign_frames, malformed_frames}
-  stopReport: null, // the latest stop of the drives: {report, current} (current: still in telemetry)
+  stopReport: null, // the latest stop of the drives: {report, current (the rig still reports it), atUnixS}
   reconnectInMs: null,
   log: [], // events received, newest last (at most 50)
 };
@@ -180,8 +180,9 @@ function build(section) {
       plane α at bounded rates (the bridge refuses targets beyond the rig's limits). The bridge checks every command against the
       rig's limits; the operator's page sends a heartbeat every ${HEARTBEAT_MS} ms, and the rig stops by
       itself when they stop (the page closed, frozen for a second or cut off). Anyone may e-stop; only the operator resets it.</p>
-      <p>The bridge watches every device: a servo or the IMU that falls silent, raises an alarm or
-      leaves its state stops every drive and latches the e-stop. Each drive is sent a stop; one that
+      <p>The bridge watches every device: a servo that falls silent, raises an alarm or leaves its
+      state (or an IMU the estimator relies on that falls silent or reports an error) stops every
+      drive and latches the e-stop. Each drive is sent a stop; one that
       does not confirm it in time is sent the next stronger one (quick stop, then disable, then a
       CAN NMT stop). The e-stop cannot be reset while a device is still failing.</p>
     </aside>`;
@@ -310,7 +311,7 @@ function receive(m) {
       // A reason that repeats its code ("rig: rig: …") reads once.
       const reason = String(m.reason ?? "").replace(new RegExp(`^${m.code}: `), "");
       const hint = ERROR_HINTS[m.code];
-      setError(`${what} (${m.code}): ${reason}${hint ? ` ${hint}` : ""}`);
+      setError(`${what} (${m.code}): ${reason}${hint ? `${/[.!?]$/.test(reason) ? "" : "."} ${hint}` : ""}`);
       break;
     }
     case "telemetry":
@@ -639,6 +640,7 @@ function drawStopReport(stop) {
     delete box.dataset.done;
     delete box.dataset.confirmed;
     delete box.dataset.cause;
+    delete box.dataset.current;
     box.append(element("p", "none since the rig was enabled", "rig-line"));
     return;
   }

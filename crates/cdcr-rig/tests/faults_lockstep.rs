@@ -270,3 +270,31 @@ fn a_cia402_drive_without_velocity_actual_runs_the_circle() {
     assert!(speeds > 0.1, "the speed comes from position changes");
     assert!(rig.poll_event().is_none(), "no fault");
 }
+
+#[test]
+fn a_bus_off_is_a_fault_of_the_bus() {
+    let config = RigConfig {
+        servo: ServoProtocol::Cia402,
+        ..RigConfig::default()
+    };
+    let mut rig = SimulatedDriverRig::lockstep(&config).unwrap();
+    rig.enable().unwrap();
+    idle_until(&mut rig, 5, |_| false);
+    let bus = rig.simulation().lock().unwrap().bus().clone();
+    bus.set_state(cdcr_rig::bus::BusState::BusOff);
+    let (events, periods) = idle_until(&mut rig, 10, |e| {
+        e.iter().any(|e| matches!(e, RigEvent::Fault(_)))
+    });
+    let fault = events
+        .iter()
+        .find_map(|e| match e {
+            RigEvent::Fault(f) => Some(f.clone()),
+            RigEvent::Stopped(_) => None,
+        })
+        .expect("a fault");
+    println!("bus-off: {fault:?} after {periods} periods");
+    assert_eq!(fault.kind, FaultKind::Bus, "{fault:?}");
+    assert_eq!(fault.device, "bus");
+    assert_eq!(periods, 1, "seen at the first send");
+    assert!(rig.apply([0.1, 0.0], PERIOD).is_err(), "no motion after it");
+}

@@ -98,6 +98,8 @@ pub struct SimCia402Drive {
     missing: Vec<u16>,
     consumer: Option<(u8, u16)>,
     consumer_last: Option<f64>,
+    /// A heartbeat of the watched node came since the last tick.
+    consumer_heard: bool,
     consumer_lost: Option<HeartbeatLoss>,
     now: f64,
 }
@@ -165,6 +167,7 @@ impl SimCia402Drive {
             missing: Vec::new(),
             consumer: None,
             consumer_last: None,
+            consumer_heard: false,
             consumer_lost: None,
             now: 0.0,
         }
@@ -428,6 +431,7 @@ impl SimCia402Drive {
             let ms = u16::try_from(entry & 0xFFFF).unwrap_or(0);
             self.consumer = (node != 0 && ms != 0).then_some((node, ms));
             self.consumer_last = None;
+            self.consumer_heard = false;
             return Ok(());
         }
         let writable = matches!(
@@ -559,6 +563,9 @@ impl SimCia402Drive {
     /// The heartbeat consumer: a watched node silent for the consumer time is a heartbeat
     /// event (CiA 301 §7.2.8.3.2.2).
     fn watch_consumer(&mut self, now: f64) {
+        if std::mem::take(&mut self.consumer_heard) && self.consumer.is_some() {
+            self.consumer_last = Some(now);
+        }
         let (Some((node, ms)), Some(last)) = (self.consumer, self.consumer_last) else {
             return;
         };
@@ -607,7 +614,9 @@ impl SimNode for SimCia402Drive {
             && id == HEARTBEAT_BASE + u32::from(node)
             && frame.len() == 1
         {
-            self.consumer_last = Some(self.now);
+            // Heard at the next tick: frames reach the drive between ticks, whose clock is the
+            // simulation's (which may lag the wall clock, then catch up).
+            self.consumer_heard = true;
         }
         if id == NMT_ID {
             if let Ok(nmt) = Nmt::decode(frame)

@@ -359,11 +359,13 @@ impl SimRigRunner {
                 while !flag.load(Ordering::Acquire) {
                     let due = start.elapsed();
                     if due > simulated {
-                        // Catch up, but never by more than 100 ms at once.
+                        // Catch up, never by more than 100 ms at once, in steps of at most
+                        // `step` (the IMU's samples and the drives' heartbeats of a lag all
+                        // happen, each at its own simulated time).
                         let lag = (due - simulated).min(Duration::from_millis(100));
                         rig.lock()
                             .unwrap_or_else(PoisonError::into_inner)
-                            .advance(lag.as_secs_f64());
+                            .run_for(lag.as_secs_f64(), step.as_secs_f64());
                         simulated += lag;
                         if due > simulated + Duration::from_millis(100) {
                             simulated = due;
