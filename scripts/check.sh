@@ -17,6 +17,9 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 step "cargo test (release: the closed-loop, optimality and parity tests run whole experiments)"
 cargo test --workspace --release --locked
 
+# Every command line the READMEs and docs/ show: run, or its server started and answering.
+bash scripts/test-readme.sh
+
 step "cargo build --target wasm32-unknown-unknown (the core)"
 cargo build -p cdcr-core --target wasm32-unknown-unknown --release --locked
 

@@ -375,8 +375,8 @@ mod tests {
     #[test]
     fn controls_and_samples_are_checked() {
         let p = policy();
-        assert!(p.check_control([2.0, -4.0]).is_ok());
-        assert!(p.check_control([2.1, 0.0]).is_err());
+        assert!(p.check_control([10.0, -10.0]).is_ok());
+        assert!(p.check_control([10.1, 0.0]).is_err());
         assert!(p.check_control([0.0, f64::NAN]).is_err());
         let mut s = RigSample::default();
         assert!(p.check_sample(&s).is_ok());

@@ -30,7 +30,7 @@ fn circle(seed: u64) -> ExperimentConfig {
 #[tokio::test]
 async fn a_run_on_the_simulated_rig_tracks_as_the_pure_simulation_does() {
     let config = circle(1);
-    let bridge = TestBridge::start_seeded(config.plant_seed(), |_| {}).await;
+    let bridge = TestBridge::start_seeded(config.plant_stream_seed(), |_| {}).await;
     let mut operator = bridge.client().await;
     operator.hello().await;
     operator.acquire().await;

@@ -457,7 +457,7 @@ async fn experiments_beyond_the_rig_are_refused() {
     operator.acquire().await;
     operator.keep_alive(true);
     let mut fast = circle(3.0);
-    fast["controller"]["bounds"]["control_max"] = json!([5.0, 4.0]);
+    fast["controller"]["bounds"]["control_max"] = json!([11.0, 4.0]);
     let reason = operator
         .expect_error(
             json!({"type": "start_experiment", "config": fast}),

@@ -24,8 +24,11 @@ const sym = (a, i, v) => { a.control_min[i] = -v; a.control_max[i] = v; };
 
 // The other editable settings: where each lives in the configuration (get/set, in the form's
 // units), its range, the name the core's validation uses for it, and its fieldset. `when`
-// says whether a controller configuration has the setting; `blank` lets it be empty (null).
+// says whether a controller configuration has the setting; `blank` lets it be empty (null),
+// shown with `placeholder`; `keep` leaves a plant field alone when the plant preset changes.
 export const EXTRA = [
+  { id: "swarm_seed", group: "swarm", label: "swarm seed (blank = the seed)", min: 0, max: 2 ** 53 - 1, int: true, blank: true, core: "swarm_seed", placeholder: "the seed",
+    get: (c) => c.swarm_seed ?? null, set: (c, v) => { c.swarm_seed = v; } },
   { id: "eta_start", group: "swarm", label: "QPSO η start", min: 1e-6, max: 2, core: "qpso.eta_start",
     when: (c) => swarmOf(c.controller)?.eta_start !== undefined,
     get: (c) => swarmOf(c.controller).eta_start, set: (c, v) => { swarmOf(c.controller).eta_start = v; } },
@@ -40,6 +43,8 @@ export const EXTRA = [
     get: (c) => c.controller.weights.increment[0], set: (c, v) => { c.controller.weights.increment = [v, v]; } },
   { id: "w_slack", group: "weights", label: "ρ: slack weight", min: 0, max: 1e9, core: "weights.slack",
     get: (c) => c.controller.weights.slack, set: (c, v) => { c.controller.weights.slack = v; } },
+  { id: "cable_speed_max", group: "bounds", label: "cable speed max (cm/s, blank = none)", min: 1e-3, max: 1e4, blank: true, core: "cable_speed_max", placeholder: "none",
+    get: (c) => c.controller.bounds.cable_speed_max ?? null, set: (c, v) => { c.controller.bounds.cable_speed_max = v; } },
   { id: "theta_dot_max", group: "bounds", label: "|θ̇|max (rad/s)", min: 1e-3, max: 100,
     get: (c) => c.controller.bounds.control_max[0], set: (c, v) => sym(c.controller.bounds, 0, v) },
   { id: "alpha_dot_max", group: "bounds", label: "|α̇|max (rad/s)", min: 1e-3, max: 100,
@@ -48,8 +53,10 @@ export const EXTRA = [
     get: (c) => c.controller.bounds.increment_max[0], set: (c, v) => { c.controller.bounds.increment_max = [v, v]; } },
   { id: "theta_max", group: "bounds", label: "θ max (rad)", min: 1e-3, max: 2 * Math.PI, core: "state_max",
     get: (c) => c.controller.bounds.state_max[3], set: (c, v) => { c.controller.bounds.state_max[3] = v; } },
-  { id: "motor_speed", group: "plant", label: "servo motor speed (rpm, blank = unlimited)", min: 1e-3, max: 1e5, blank: true, core: "servo.motor_speed",
-    get: (c) => c.plant.servo.motor_speed, set: (c, v) => { c.plant.servo.motor_speed = v; } },
+  { id: "output_speed", group: "plant", label: "servo speed at the output (rpm, blank = unlimited)", min: 1e-3, max: 1e5, blank: true, core: "servo.output_speed",
+    get: (c) => outputRpm(c.plant.servo), set: (c, v) => { c.plant.servo.output_speed = v; c.plant.servo.motor_speed = null; } },
+  { id: "plant_seed", group: "plant", label: "plant seed: noise and drift (blank = the seed)", min: 0, max: 2 ** 53 - 1, int: true, blank: true, core: "plant_seed", placeholder: "the seed", keep: true,
+    get: (c) => c.plant_seed ?? null, set: (c, v) => { c.plant_seed = v; } },
   { id: "time_constant", group: "plant", label: "servo time constant (s)", min: 0, max: 10, core: "servo.time_constant",
     get: (c) => c.plant.servo.time_constant, set: (c, v) => { c.plant.servo.time_constant = v; } },
   { id: "backlash", group: "plant", label: "cable backlash (cm)", min: 0, max: 5, core: "cable.backlash",
@@ -61,6 +68,13 @@ export const EXTRA = [
   { id: "mismatch_radius", group: "plant", label: "routing-radius mismatch (fraction)", min: -0.5, max: 0.5, core: "mismatch.routing_radius",
     get: (c) => c.plant.mismatch.routing_radius, set: (c, v) => { c.plant.mismatch.routing_radius = v; } },
 ];
+
+// The servo's speed limit at the output, rpm (a motor-side speed, as version-1 configurations
+// give it, divided by the reduction), or null for unlimited.
+function outputRpm(servo) {
+  if (servo.motor_speed !== null && servo.motor_speed !== undefined) return servo.motor_speed / servo.reduction;
+  return servo.output_speed ?? null;
+}
 
 // A setting as the form shows it: 12 significant digits (so 0.5° is not 0.5000000000000001).
 export const shown = (v) => (v === null || v === undefined ? v : Number(v.toPrecision(12)));

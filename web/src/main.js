@@ -64,7 +64,7 @@ function buildForm() {
   for (const spec of EXTRA) {
     const label = document.createElement("label");
     label.innerHTML = `${spec.label}
-      <input id="${spec.id}" type="number" step="any" min="${spec.min}" max="${spec.max}"${spec.blank ? ' placeholder="unlimited"' : ""}>
+      <input id="${spec.id}" type="number" step="any" min="${spec.min}" max="${spec.max}"${spec.blank ? ` placeholder="${spec.placeholder ?? "unlimited"}"` : ""}>
       <span class="field-error" id="err-${spec.id}"></span>`;
     $(`params-${spec.group}`).append(label);
     setField(spec.id, defaults[spec.id]);
@@ -74,7 +74,7 @@ function buildForm() {
   // A plant change loads that preset's robot settings.
   $("plant").addEventListener("change", () => {
     const preset = extrasOf(JSON.parse(paperConfig($("task").value, "mpc", $("plant").value, 0n)));
-    for (const spec of EXTRA) if (spec.group === "plant") setField(spec.id, preset[spec.id]);
+    for (const spec of EXTRA) if (spec.group === "plant" && !spec.keep) setField(spec.id, preset[spec.id]);
   });
   $("task").addEventListener("change", () => {
     $("period").value = JSON.parse(paperConfig($("task").value, "mpc", "ideal", 0n)).period;

@@ -281,7 +281,8 @@ test("η end and |Δw|max survive a Share URL; a bad η end is refused beside it
   assert.equal(await first.page.inputValue("#increment_max"), "0.5");
   await first.page.selectOption("#plant", "lab");
   assert.equal(await first.page.inputValue("#orientation_noise"), "0.5");
-  assert.equal(await first.page.inputValue("#motor_speed"), "200");
+  assert.equal(await first.page.inputValue("#output_speed"), "200");
+  assert.equal(await first.page.inputValue("#cable_speed_max"), "20.9439510239");
   await first.page.fill("#eta_end", "0.3");
   await first.page.fill("#increment_max", "0.4");
   await first.page.click("#run");
@@ -289,7 +290,8 @@ test("η end and |Δw|max survive a Share URL; a bad η end is refused beside it
   const config = await first.page.evaluate(() => window.cdcr.configs[0]);
   assert.equal(config.controller.solver.eta_end, 0.3);
   assert.deepEqual(config.controller.bounds.increment_max, [0.4, 0.4]);
-  assert.equal(config.plant.servo.motor_speed, 200);
+  assert.equal(config.plant.servo.output_speed, 200);
+  assert.equal(config.plant.servo.motor_speed, null);
   const expected = await metricsOf(first.page);
   const digests = await first.page.evaluate(() => window.cdcr.runs.map((r) => r.digest));
   await first.page.click("#share");

@@ -13,7 +13,7 @@ use crate::run::{plant, wall_clock};
 /// Arguments of `cdcr bench`.
 #[derive(Args)]
 pub struct BenchArgs {
-    /// Simulated robot preset: ideal or lab.
+    /// Simulated robot preset: ideal, lab or lab-ekf (the lab rig with the paper's EKF); docs/plant.md.
     #[arg(long, default_value = "ideal")]
     plant: String,
     /// Repetitions of each run (the medians are over all their steps).

@@ -2,20 +2,26 @@
 //!
 //! ```text
 //! cdcr fk --theta RAD --alpha RAD [--length CM]      tip position, JSON
-//! cdcr ik --x CM --y CM --z CM [--length CM]         joint state, JSON
+//! cdcr ik --x CM --y CM --z CM [--length CM]         nearest joint state and residual, JSON
 //! cdcr run --task T --controller C [--plant P] …     one experiment's metrics, JSON
 //! cdcr table [--plant P] [--seeds K]                 the paper's Table 2 beside ours, Markdown
 //! cdcr bench                                         time per controller step, Markdown
 //! cdcr share --config FILE                           the experiment as a URL query
 //! cdcr replay 'URL'                                  run a shared experiment, JSON metrics
+//! cdcr figure --task T [--plant P] [--out DIR] …      paths and errors per controller, SVG/PNG
+//! cdcr sweep --axis PATH=V1,V2 … --out DIR          a grid of runs in parallel: CSV, JSON, Markdown
+//! cdcr sweep merge DIR… --out DIR                   joins the slices of `sweep --shard I/N`
 //! ```
 //!
 //! Bad input gets a one-line error naming the problem and exit code 2.
 
 mod bench;
+mod figure;
 mod kinematics;
 mod paper;
 mod run;
+mod set;
+mod sweep;
 mod table;
 
 use std::process::ExitCode;
@@ -34,7 +40,8 @@ struct Cli {
 enum Command {
     /// Forward kinematics: the tip position (cm) of a joint state, as JSON {"x","y","z"}.
     Fk(kinematics::FkArgs),
-    /// Inverse kinematics from a tip position (cm), as JSON {"theta","alpha"} (rad).
+    /// Inverse kinematics from a tip position (cm): the nearest reachable joint state, as JSON
+    /// {"theta","alpha"} (rad) with "residual_cm", its distance from the point.
     Ik(kinematics::IkArgs),
     /// Runs one experiment and prints its metrics as JSON.
     Run(Box<run::RunArgs>),
@@ -46,6 +53,11 @@ enum Command {
     Share(run::ShareArgs),
     /// Runs a shared experiment from its URL (or query) and prints its metrics as JSON.
     Replay(run::ReplayArgs),
+    /// Draws a task's tip paths and tracking errors per controller, as SVG and PNG.
+    Figure(figure::FigureArgs),
+    /// Runs a grid of experiments in parallel (axes × seeds) into CSV, JSON and a Markdown table;
+    /// `sweep merge` joins the slices of `--shard` runs.
+    Sweep(Box<sweep::SweepArgs>),
 }
 
 /// A failure to report: a one-line message and the exit code.
@@ -92,6 +104,8 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::bench(&args),
         Command::Share(args) => run::share(&args),
         Command::Replay(args) => run::replay(&args),
+        Command::Figure(args) => figure::figure(&args),
+        Command::Sweep(args) => sweep::sweep(&args),
     };
     match result {
         Ok(output) => {

@@ -20,7 +20,7 @@ pub struct RunArgs {
     /// Controller: mpc, pso-mpc, qpso-mpc or qpso-nmpc (default qpso-mpc, or the config's).
     #[arg(long)]
     controller: Option<String>,
-    /// Simulated robot preset: ideal or lab (default ideal, or the config's).
+    /// Simulated robot preset: ideal, lab or lab-ekf (the lab rig with the paper's EKF); docs/plant.md (default ideal, or the config's).
     #[arg(long)]
     plant: Option<String>,
     /// Seed of every random number (default 0, or the config's).
@@ -47,6 +47,11 @@ pub struct RunArgs {
     /// Print the whole configuration as JSON instead of running it.
     #[arg(long)]
     print_config: bool,
+    /// Override a field by its dotted path as --print-config prints it (or an alias: md,
+    /// particles, budget=PxI, …), the value JSON or else a string; after the other flags.
+    /// Repeatable. See docs/sweep.md.
+    #[arg(long = "set", value_name = "PATH=VALUE")]
+    set: Vec<String>,
 }
 
 /// The task named `name`.
@@ -120,7 +125,8 @@ pub fn config(args: &RunArgs) -> Result<ExperimentConfig, Failure> {
     config
         .validate()
         .map_err(|e| Failure::input(e.to_string()))?;
-    Ok(config)
+    let settings = crate::set::parse_all(&args.set)?;
+    Ok(crate::set::apply(&config, &settings, crate::set::Scope::One)?.0)
 }
 
 /// A wall clock in seconds since the first call.

@@ -222,7 +222,7 @@ fn share_then_replay_gives_the_same_metrics_as_run() {
     assert!(query.status.success(), "{}", stderr(&query));
     let query = stdout(&query).trim().to_owned();
     assert!(
-        query.starts_with("v=1&task=spiral&controller=qpso-mpc&plant=lab&seed=11"),
+        query.starts_with("v=2&task=spiral&controller=qpso-mpc&plant=lab&seed=11"),
         "{query}"
     );
     let url = format!("https://cdcr.example/?{query}");
@@ -236,4 +236,41 @@ fn share_then_replay_gives_the_same_metrics_as_run() {
         "particles",
     );
     assert_bad_input(&cdcr(&["replay", "v=7"]), "version");
+}
+
+/// A link made by cdcr 0.1.0 before presets were versioned (`cdcr share` of `run --task spiral
+/// --controller qpso-mpc --plant lab --seed 11 --print-config`), with the digest and mean error
+/// that version's `cdcr replay` printed for it. `plant=lab` then meant a servo of 200 rpm at the
+/// *motor* and a |θ̇| ≤ 2, |α̇| ≤ 4 box; version 1 keeps that meaning.
+#[test]
+fn a_link_from_before_the_preset_change_replays_as_it_did() {
+    let old = "https://cdcr.example/?v=1&task=spiral&controller=qpso-mpc&plant=lab&seed=11";
+    let replayed = json(&cdcr(&["replay", old]));
+    assert_eq!(replayed["digest"], "07d384d2dfda80b2", "{replayed}");
+    assert_eq!(replayed["mean_error_cm"], 22.575724097061084, "{replayed}");
+    // The same query under today's version means today's lab rig: a different run, far better.
+    let today = json(&cdcr(&["replay", &old.replace("v=1", "v=2")]));
+    assert_ne!(today["digest"], replayed["digest"]);
+    assert!(
+        today["mean_error_cm"].as_f64().expect("error") < 3.07,
+        "{today}"
+    );
+}
+
+#[test]
+fn every_plant_flag_lists_every_preset() {
+    for command in ["run", "table", "bench", "figure", "sweep"] {
+        let help = stdout(&cdcr(&[command, "--help"]));
+        let plant = help
+            .split("--plant")
+            .nth(1)
+            .unwrap_or_else(|| panic!("{command} has --plant: {help}"));
+        let line: String = plant.lines().take(3).collect::<Vec<_>>().join(" ");
+        for preset in cdcr_core::plant::PlantConfig::PRESETS {
+            assert!(
+                line.contains(preset),
+                "`cdcr {command} --help` names {preset} for --plant: {line}"
+            );
+        }
+    }
 }

@@ -6,7 +6,8 @@
 //! 1. linearise at `(s_d(k), h_d(k))`, discretise, build `Ψ` and `Γ` (eqs 14–19);
 //! 2. form `ξ(k) = [s(k) − s_d(k); h(k−1) − h_d(k)]` (the `α` error wrapped to `(−π, π]`);
 //! 3. build the QP (eqs 20–25) and solve it;
-//! 4. apply the first increment: `h(k) = h(k−1) + Δw(k)`.
+//! 4. apply the first increment: `h(k) = h(k−1) + Δw(k)`, within the control box and the cable
+//!    speed bound at `s(k)` ([`Bounds::limit`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -206,6 +207,7 @@ impl Controller {
             reference,
             &self.config.weights,
             &self.config.bounds,
+            self.geometry.routing_radius,
         ))
     }
 
@@ -248,12 +250,15 @@ impl Controller {
             Some(observer) => self.solver.solve_observed(problem, warm, observer)?,
             None => self.solver.solve(problem, warm)?,
         };
-        let bounds = &self.config.bounds;
-        let mut control = [0.0; CONTROL_DIM];
-        for c in 0..CONTROL_DIM {
-            control[c] = (self.previous_control[c] + solution.increments[c])
-                .clamp(bounds.control_min[c], bounds.control_max[c]);
-        }
+        let control = self.config.bounds.limit(
+            self.geometry.routing_radius,
+            measured[3],
+            measured[4],
+            [
+                self.previous_control[0] + solution.increments[0],
+                self.previous_control[1] + solution.increments[1],
+            ],
+        );
         self.previous_control = control;
         match &mut self.previous_solution {
             Some(previous) => previous.clone_from(&solution.increments),

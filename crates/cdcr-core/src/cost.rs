@@ -65,8 +65,13 @@ impl Weights {
     }
 }
 
-/// Bounds of the constraints (eqs 21–25). `PAPER.md` defaults: `|θ̇| ≤ 2 rad/s`,
-/// `|α̇| ≤ 4 rad/s`, `|Δw| ≤ 0.5 rad/s` per step, `θ ∈ [0, 5π/6 + 0.3]`.
+/// Bounds of the constraints (eqs 21–25).
+///
+/// Defaults (generation 2 of the defaults, December 2026): cable speed `|l̇_i| ≤ 20.94 cm/s`
+/// (the QDD-NU80-6's 200 rpm at the output on a 1 cm spool), a sanity box `|θ̇|, |α̇| ≤ 10 rad/s`,
+/// `|Δw| ≤ 0.5 rad/s` per step, `θ ∈ [0, 5π/6 + 0.3]`. The first defaults bounded the controls
+/// by the box `|θ̇| ≤ 2`, `|α̇| ≤ 4 rad/s` alone, "derived" from a misread servo speed;
+/// [`Bounds::box_v1`] keeps them.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Bounds {
@@ -74,6 +79,13 @@ pub struct Bounds {
     pub control_min: [f64; CONTROL_DIM],
     /// Upper bound of the control, rad/s.
     pub control_max: [f64; CONTROL_DIM],
+    /// Largest cable speed `|l̇_i|`, cm/s (eq 29: `l̇ = r·R(α)·[θ̇, θ·α̇]`, so the bound depends on
+    /// the state); `None` bounds the controls by the box alone. The QP bounds the speed of
+    /// cables 1 and 2 (3 and 4 are their negatives) at every free move: the first at the
+    /// measured state (exact), later ones at the reference's state (linearised there), so it
+    /// stays a QP; the control applied is scaled down onto the bound at the measured state if
+    /// the solver's is not within it.
+    pub cable_speed_max: Option<f64>,
     /// Largest magnitude of one control increment `Δw`, rad/s per step.
     pub increment_max: [f64; CONTROL_DIM],
     /// Lower bounds of the predicted state `[x, y, z, θ, α]`; `None` is unbounded.
@@ -85,11 +97,16 @@ pub struct Bounds {
 /// Margin above the paper's largest bend `5π/6` that the default state bound allows, rad.
 pub const THETA_MARGIN: f64 = 0.3;
 
+/// The lab servo's cable speed limit, cm/s: 200 rpm at the output on a 1 cm spool,
+/// `200/60·2π·1`.
+pub const LAB_CABLE_SPEED: f64 = 200.0 / 60.0 * core::f64::consts::TAU;
+
 impl Default for Bounds {
     fn default() -> Self {
         Self {
-            control_min: [-2.0, -4.0],
-            control_max: [2.0, 4.0],
+            control_min: [-10.0, -10.0],
+            control_max: [10.0, 10.0],
+            cable_speed_max: Some(LAB_CABLE_SPEED),
             increment_max: [0.5, 0.5],
             state_min: [None, None, None, Some(0.0), None],
             state_max: [None, None, None, Some(5.0 * PI / 6.0 + THETA_MARGIN), None],
@@ -98,6 +115,49 @@ impl Default for Bounds {
 }
 
 impl Bounds {
+    /// The bounds of the first defaults (generation 1): the fixed box `|θ̇| ≤ 2`, `|α̇| ≤ 4`
+    /// rad/s and no cable-speed bound. What links and configurations made before December
+    /// 2026 mean, and the "box" option of the tables.
+    #[must_use]
+    pub fn box_v1() -> Self {
+        Self {
+            control_min: [-2.0, -4.0],
+            control_max: [2.0, 4.0],
+            cable_speed_max: None,
+            ..Self::default()
+        }
+    }
+
+    /// A short description for table headers: `cable ≤ 20.9 cm/s` or `box |θ̇| ≤ 2, |α̇| ≤ 4`.
+    #[must_use]
+    pub fn describe(&self) -> String {
+        let b = |v: f64| {
+            let text = format!("{v:.2}");
+            text.trim_end_matches('0').trim_end_matches('.').to_owned()
+        };
+        let symmetric = self.control_min[0] == -self.control_max[0]
+            && self.control_min[1] == -self.control_max[1];
+        let rates = if symmetric {
+            format!(
+                "|θ̇| ≤ {}, |α̇| ≤ {} rad/s",
+                b(self.control_max[0]),
+                b(self.control_max[1])
+            )
+        } else {
+            format!(
+                "θ̇ ∈ [{}, {}], α̇ ∈ [{}, {}] rad/s",
+                b(self.control_min[0]),
+                b(self.control_max[0]),
+                b(self.control_min[1]),
+                b(self.control_max[1])
+            )
+        };
+        match self.cable_speed_max {
+            Some(v) => format!("cable speed ≤ {v:.1} cm/s, {rates}"),
+            None => format!("box {rates}"),
+        }
+    }
+
     /// Checks every bound is finite, ordered and not absurd.
     ///
     /// # Errors
@@ -107,6 +167,9 @@ impl Bounds {
             check_range("bounds.control_min", self.control_min[i], -1e3, 0.0)?;
             check_range("bounds.control_max", self.control_max[i], 0.0, 1e3)?;
             check_range("bounds.increment_max", self.increment_max[i], 1e-9, 1e3)?;
+        }
+        if let Some(v) = self.cable_speed_max {
+            check_range("bounds.cable_speed_max", v, 1e-6, 1e4)?;
         }
         for i in 0..STATE_DIM {
             if let Some(v) = self.state_min[i] {
@@ -127,6 +190,44 @@ impl Bounds {
         }
         Ok(())
     }
+
+    /// The control actually applied: `control` clamped to the box, then, if a cable would run
+    /// faster than [`cable_speed_max`](Self::cable_speed_max) at the joint state
+    /// `(theta, alpha)`, scaled down (direction kept) until the fastest cable is at the bound.
+    #[must_use]
+    pub fn limit(
+        &self,
+        routing_radius: f64,
+        theta: f64,
+        alpha: f64,
+        control: [f64; CONTROL_DIM],
+    ) -> [f64; CONTROL_DIM] {
+        let mut h = [0.0; CONTROL_DIM];
+        for c in 0..CONTROL_DIM {
+            h[c] = control[c].clamp(self.control_min[c], self.control_max[c]);
+        }
+        if let Some(v) = self.cable_speed_max {
+            let [a1, a2] = cable_rows(routing_radius, theta, alpha);
+            let fastest = dot(&a1, &h).abs().max(dot(&a2, &h).abs());
+            if fastest > v {
+                let scale = v / fastest;
+                h = [h[0] * scale, h[1] * scale];
+            }
+        }
+        h
+    }
+}
+
+/// The gradients of cables 1 and 2's speeds with respect to `h = [θ̇, α̇]` at the joint state
+/// `(θ, α)` (eq 29 with `Γ_i = (i−1)·π/2`): `l̇₁ = r·(θ̇·cos α − θ·α̇·sin α)`,
+/// `l̇₂ = r·(θ̇·sin α + θ·α̇·cos α)`; cables 3 and 4 move at `−l̇₁`, `−l̇₂`. `θ` is taken as at
+/// least 0 (a bend is never negative).
+#[must_use]
+pub fn cable_rows(routing_radius: f64, theta: f64, alpha: f64) -> [[f64; CONTROL_DIM]; 2] {
+    let r = routing_radius;
+    let rt = r * theta.max(0.0);
+    let (s, c) = (libm::sin(alpha), libm::cos(alpha));
+    [[r * c, -rt * s], [r * s, rt * c]]
 }
 
 pub(crate) fn check_range(
@@ -372,7 +473,9 @@ impl CostBuilder {
     /// The problem of one step.
     ///
     /// `xi` is the augmented state `[s̃(k); w̃(k−1)]`, `previous_control` is `h(k−1)` (rad/s),
-    /// `reference` the window from step `k`.
+    /// `reference` the window from step `k`, `routing_radius` the cables' distance from the
+    /// backbone `r` (cm, for the cable-speed rows).
+    #[allow(clippy::too_many_arguments)]
     pub fn build(
         &mut self,
         prediction: &Prediction,
@@ -381,6 +484,7 @@ impl CostBuilder {
         reference: &ReferenceWindow<'_>,
         weights: &Weights,
         bounds: &Bounds,
+        routing_radius: f64,
     ) -> &QpProblem {
         let horizon = prediction.horizon();
         let (mq, md) = (horizon.prediction, horizon.control);
@@ -450,6 +554,52 @@ impl CostBuilder {
             }
         }
 
+        // Cable speeds (eq 29), |a_i(Θ)·h(k+j)| ≤ v for cables 1 and 2 at every free move j:
+        // at the measured state for j = 0, where h(k) = h(k−1) + Δw(k) (exact), and at the
+        // reference's state for j ≥ 1, where h(k+j) = h_d(k+j) + w̃(k−1) + Σ_{i≤j} Δw(k+i)
+        // (linearised there).
+        if let Some(v) = bounds.cable_speed_max {
+            for j in 0..md {
+                let at = reference.at(j);
+                let (theta, alpha, base) = if j == 0 {
+                    (at.state[3] + xi[3], at.state[4] + xi[4], previous_control)
+                } else {
+                    (
+                        at.state[3],
+                        at.state[4],
+                        [at.control[0] + w_prev[0], at.control[1] + w_prev[1]],
+                    )
+                };
+                for a in cable_rows(routing_radius, theta, alpha) {
+                    let offset = dot(&a, &base);
+                    let coefficients = (0..n).map(|col| {
+                        if col / CONTROL_DIM <= j {
+                            a[col % CONTROL_DIM]
+                        } else {
+                            0.0
+                        }
+                    });
+                    let (mut lo, mut hi) = (-v - offset, v - offset);
+                    if j == 0 {
+                        // Keep the first move's row reachable within the box: if h(k−1) is
+                        // already too fast for the new state (the state moved), the row asks
+                        // for the slowest the box allows.
+                        let (reach_lo, reach_hi) =
+                            (0..CONTROL_DIM).fold((0.0, 0.0), |(l, u), c| {
+                                let (x, y) = (a[c] * p.lower[c], a[c] * p.upper[c]);
+                                (l + x.min(y), u + x.max(y))
+                            });
+                        if hi < reach_lo {
+                            (lo, hi) = (reach_lo, reach_lo);
+                        } else if lo > reach_hi {
+                            (lo, hi) = (reach_hi, reach_hi);
+                        }
+                    }
+                    p.hard.push(coefficients, lo, hi);
+                }
+            }
+        }
+
         // State bounds (eq 25): s_min ≤ s_d(k+j) + Z_j ≤ s_max, with Z = Ψξ + Γ·ΔW.
         p.soft.clear();
         for j in 1..=mq {
@@ -482,6 +632,9 @@ mod tests {
     use crate::model::{ErrorModel, Horizon};
     use crate::trajectory::Reference;
 
+    /// The default geometry's routing radius, cm.
+    const RADIUS: f64 = 1.5;
+
     fn setup(horizon: Horizon) -> (Prediction, Vec<Reference>) {
         let g = RobotGeometry::default();
         let refs: Vec<Reference> = (0..40)
@@ -502,10 +655,7 @@ mod tests {
 
     #[test]
     fn quadratic_cost_equals_the_sum_of_eq_20() {
-        let horizon = Horizon {
-            prediction: 8,
-            control: 3,
-        };
+        let horizon = Horizon::new(8, 3);
         let (prediction, refs) = setup(horizon);
         let window = ReferenceWindow::new(&refs, 0).expect("non-empty");
         let xi = AugmentedVector::from([0.3, -0.2, 0.5, 0.05, -0.1, 0.02, 0.3]);
@@ -519,6 +669,7 @@ mod tests {
                 &window,
                 &weights,
                 &Bounds::default(),
+                RADIUS,
             )
             .clone();
         let dw = [0.1, -0.2, 0.05, 0.3, -0.1, 0.2];
@@ -542,10 +693,7 @@ mod tests {
 
     #[test]
     fn soft_rows_measure_the_predicted_theta_against_its_bounds() {
-        let horizon = Horizon {
-            prediction: 5,
-            control: 1,
-        };
+        let horizon = Horizon::new(5, 1);
         let (prediction, refs) = setup(horizon);
         let window = ReferenceWindow::new(&refs, 0).expect("non-empty");
         let xi = AugmentedVector::zeros();
@@ -561,6 +709,7 @@ mod tests {
                 &window,
                 &Weights::default(),
                 &bounds,
+                RADIUS,
             )
             .clone();
         assert_eq!(problem.soft.len(), 5);
@@ -576,10 +725,7 @@ mod tests {
 
     #[test]
     fn later_control_bounds_are_hard_rows_on_running_sums() {
-        let horizon = Horizon {
-            prediction: 6,
-            control: 3,
-        };
+        let horizon = Horizon::new(6, 3);
         let (prediction, refs) = setup(horizon);
         let window = ReferenceWindow::new(&refs, 0).expect("non-empty");
         let mut xi = AugmentedVector::zeros();
@@ -592,7 +738,8 @@ mod tests {
                 [1.7, 1.0],
                 &window,
                 &Weights::default(),
-                &Bounds::default(),
+                &Bounds::box_v1(),
+                RADIUS,
             )
             .clone();
         assert_eq!(problem.hard.len(), 4);
@@ -607,7 +754,114 @@ mod tests {
     }
 
     #[test]
+    fn cable_rows_bound_eq_29_at_the_measured_state_then_at_the_reference() {
+        let horizon = Horizon::new(6, 2);
+        let (prediction, refs) = setup(horizon);
+        let window = ReferenceWindow::new(&refs, 0).expect("non-empty");
+        let g = RobotGeometry::default();
+        // Measured 0.2 rad more bent and 0.3 rad further round than the reference.
+        let mut xi = AugmentedVector::zeros();
+        xi[3] = 0.2;
+        xi[4] = 0.3;
+        let previous = [0.2, 1.0];
+        let bounds = Bounds {
+            cable_speed_max: Some(1.5),
+            ..Bounds::default()
+        };
+        let mut builder = CostBuilder::default();
+        let problem = builder
+            .build(
+                &prediction,
+                &xi,
+                previous,
+                &window,
+                &Weights::default(),
+                &bounds,
+                g.routing_radius,
+            )
+            .clone();
+        // Two later-control rows per later move, two cable rows per move.
+        assert_eq!(problem.hard.len(), 2 + 4);
+        let measured = JointState::new(refs[0].state[3] + 0.2, refs[0].state[4] + 0.3);
+        let second = JointState::new(refs[1].state[3], refs[1].state[4]);
+        for dw in [[0.3, -0.4, 0.1, 0.2], [-0.5, 0.5, 0.5, -0.5], [0.0; 4]] {
+            let h0 = [previous[0] + dw[0], previous[1] + dw[1]];
+            let h1 = [
+                refs[1].control[0] + (previous[0] - refs[0].control[0]) + dw[0] + dw[2],
+                refs[1].control[1] + (previous[1] - refs[0].control[1]) + dw[1] + dw[3],
+            ];
+            let fastest = |joint, h| {
+                crate::kinematics::cable_speeds(&g, joint, h)
+                    .iter()
+                    .fold(0.0_f64, |m, v| m.max(v.abs()))
+            };
+            let speed = fastest(measured, h0).max(fastest(second, h1));
+            let violation = problem.hard.max_violation(&dw);
+            // The rows measure exactly eq 29's excess over the bound (the later-control rows
+            // are far from binding here).
+            assert!(
+                (violation - (speed - 1.5).max(0.0)).abs() < 1e-9,
+                "{dw:?}: {violation} vs {speed}"
+            );
+        }
+        // The control applied is scaled onto the bound at the measured state.
+        let applied = bounds.limit(g.routing_radius, measured.theta, measured.alpha, [5.0, 8.0]);
+        let fastest = crate::kinematics::cable_speeds(&g, measured, applied)
+            .iter()
+            .fold(0.0_f64, |m, v| m.max(v.abs()));
+        assert!((fastest - 1.5).abs() < 1e-12, "{fastest}");
+        assert!((applied[1] / applied[0] - 8.0 / 5.0).abs() < 1e-12);
+        // Without the bound the rows are gone and only the box limits the control.
+        let problem = builder.build(
+            &prediction,
+            &xi,
+            previous,
+            &window,
+            &Weights::default(),
+            &Bounds::box_v1(),
+            g.routing_radius,
+        );
+        assert_eq!(problem.hard.len(), 2);
+        assert_eq!(
+            Bounds::box_v1().limit(1.0, 1.0, 0.0, [5.0, -8.0]),
+            [2.0, -4.0]
+        );
+    }
+
+    #[test]
+    fn a_first_move_that_cannot_slow_enough_asks_for_the_slowest_reachable() {
+        let horizon = Horizon::new(4, 1);
+        let (prediction, refs) = setup(horizon);
+        let window = ReferenceWindow::new(&refs, 0).expect("non-empty");
+        let bounds = Bounds {
+            cable_speed_max: Some(0.1),
+            ..Bounds::default()
+        };
+        // θ̇ = 3 rad/s at α ≈ 0: cable 1 runs at ≈ 3·r cm/s, and one increment of 0.5 cannot
+        // bring it under 0.1 cm/s; the row collapses onto the box's slowest point.
+        let mut builder = CostBuilder::default();
+        let problem = builder.build(
+            &prediction,
+            &AugmentedVector::zeros(),
+            [3.0, 0.0],
+            &window,
+            &Weights::default(),
+            &bounds,
+            RADIUS,
+        );
+        assert_eq!(problem.hard.max_violation(&[-0.5, 0.0]), 0.0);
+        assert!(problem.hard.max_violation(&[0.0, 0.0]) > 0.1);
+    }
+
+    #[test]
     fn defaults_validate_and_bad_values_are_named() {
+        assert_eq!(RobotGeometry::default().routing_radius, RADIUS);
+        assert!((LAB_CABLE_SPEED - 20.943_951).abs() < 1e-6);
+        assert_eq!(
+            Bounds::default().describe(),
+            "cable speed ≤ 20.9 cm/s, |θ̇| ≤ 10, |α̇| ≤ 10 rad/s"
+        );
+        assert_eq!(Bounds::box_v1().describe(), "box |θ̇| ≤ 2, |α̇| ≤ 4 rad/s");
         assert!(Weights::default().validate().is_ok());
         assert!(Bounds::default().validate().is_ok());
         let w = Weights {

@@ -11,17 +11,26 @@ use core::fmt::Write as _;
 use serde::{Deserialize, Serialize};
 
 use crate::controller::{Controller, ControllerConfig, TrackingController};
-use crate::cost::check_range;
+use crate::cost::{Bounds, check_range};
 use crate::error::CoreError;
 use crate::kinematics::RobotGeometry;
 use crate::model::{Horizon, STATE_DIM};
 use crate::nmpc::{NmpcConfig, NonlinearController};
-use crate::plant::{Plant, PlantConfig, SimulatedPlant};
+use crate::plant::{Plant, PlantConfig, ServoConfig, SimulatedPlant};
 use crate::solver::{PsoSettings, QpSettings, QpsoSettings, SolverConfig, SwarmObserver};
 use crate::trajectory::{ReferenceTrajectory, Task};
 
-/// The version of the JSON form written by this code. Readers accept exactly this version.
-pub const CONFIG_VERSION: u32 = 1;
+/// The version of the JSON form written by this code. Readers accept it and version 1, which
+/// they upgrade ([`ExperimentConfig::from_json`]).
+///
+/// Version 2 (December 2026) is also the second generation of the defaults and presets: the
+/// lab servo's 200 rpm is its output speed (20.9 cm/s of cable, not 3.49), the controls are
+/// bounded by that cable speed (and a ±10 rad/s sanity box) rather than the box
+/// `|θ̇| ≤ 2, |α̇| ≤ 4`, and new fields exist (`plant_seed`, `swarm_seed`,
+/// `controller.horizon.reading`, `controller.bounds.cable_speed_max`,
+/// `plant.servo.output_speed`, `controller.solver.fallback`). A version-1 file or link means
+/// what it meant when it was written: the upgrade writes out the old defaults it relied on.
+pub const CONFIG_VERSION: u32 = 2;
 
 /// Largest seed accepted: `2⁵³ − 1`, so a seed survives a round trip through JavaScript.
 pub const MAX_SEED: u64 = (1 << 53) - 1;
@@ -146,8 +155,18 @@ pub struct ExperimentConfig {
     /// The simulated robot.
     pub plant: PlantConfig,
     /// Seed of every random number: the swarm's, the plant's noise. The controller and the plant
-    /// draw from streams derived from it.
+    /// draw from streams derived from it, unless [`plant_seed`](Self::plant_seed) or
+    /// [`swarm_seed`](Self::swarm_seed) overrides one of them.
     pub seed: u64,
+    /// Seed of the plant's noise, bias and drift; `None` (the default) uses
+    /// [`seed`](Self::seed). Fix it and vary [`swarm_seed`](Self::swarm_seed) to see the
+    /// swarm's randomness alone. `plant_seed = s` draws exactly what `seed = s` draws.
+    #[serde(default)]
+    pub plant_seed: Option<u64>,
+    /// Seed of the controller's swarm (PSO, QPSO; the exact QP draws nothing); `None` (the
+    /// default) uses [`seed`](Self::seed).
+    #[serde(default)]
+    pub swarm_seed: Option<u64>,
 }
 
 impl ExperimentConfig {
@@ -164,24 +183,38 @@ impl ExperimentConfig {
             controller,
             plant,
             seed,
+            plant_seed: None,
+            swarm_seed: None,
         }
     }
 
-    /// Reads the JSON form, validating everything.
+    /// Reads the JSON form, validating everything. A version-1 form is upgraded first: every
+    /// field it left to a default that version 2 changed is written out with its version-1
+    /// value (the lab servo's `motor_speed: 200`, the box `|θ̇| ≤ 2, |α̇| ≤ 4` without a
+    /// cable-speed bound), so it replays as it did.
     ///
     /// # Errors
     /// [`ConfigError`] naming the problem: malformed JSON, a wrong version, an invalid value.
     pub fn from_json(text: &str) -> Result<Self, ConfigError> {
         let version: VersionProbe =
             serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?;
-        if version.version != Some(CONFIG_VERSION) {
-            return Err(ConfigError::Version {
-                found: version.version,
-                expected: CONFIG_VERSION,
-            });
-        }
-        let config: Self =
-            serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?;
+        let config: Self = match version.version {
+            Some(CONFIG_VERSION) => {
+                serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?
+            }
+            Some(1) => {
+                let mut value: serde_json::Value = serde_json::from_str(text)
+                    .map_err(|e| ConfigError::Malformed(e.to_string()))?;
+                upgrade_v1(&mut value);
+                serde_json::from_value(value).map_err(|e| ConfigError::Malformed(e.to_string()))?
+            }
+            found => {
+                return Err(ConfigError::Version {
+                    found,
+                    expected: CONFIG_VERSION,
+                });
+            }
+        };
         config.validate().map_err(ConfigError::Invalid)?;
         Ok(config)
     }
@@ -214,13 +247,19 @@ impl ExperimentConfig {
                 reason: "more than 200000 control steps",
             });
         }
-        if self.seed > MAX_SEED {
-            #[allow(clippy::cast_precision_loss)]
-            return Err(CoreError::InvalidParameter {
-                name: "seed",
-                value: self.seed as f64,
-                reason: "must be at most 2^53 - 1",
-            });
+        for (name, seed) in [
+            ("seed", Some(self.seed)),
+            ("plant_seed", self.plant_seed),
+            ("swarm_seed", self.swarm_seed),
+        ] {
+            if let Some(seed) = seed.filter(|&s| s > MAX_SEED) {
+                #[allow(clippy::cast_precision_loss)]
+                return Err(CoreError::InvalidParameter {
+                    name,
+                    value: seed as f64,
+                    reason: "must be at most 2^53 - 1",
+                });
+            }
         }
         self.geometry.validate()?;
         self.task.validate(&self.geometry)?;
@@ -262,16 +301,51 @@ impl ExperimentConfig {
         )
     }
 
-    /// The seed of the controller's random stream.
+    /// The seed of the controller's random stream, derived from
+    /// [`swarm_seed`](Self::swarm_seed) or else [`seed`](Self::seed).
     #[must_use]
     pub fn controller_seed(&self) -> u64 {
-        split_seed(self.seed, 1)
+        split_seed(self.swarm_seed.unwrap_or(self.seed), 1)
     }
 
-    /// The seed of the plant's random stream.
+    /// The seed of the plant's random stream, derived from [`plant_seed`](Self::plant_seed)
+    /// or else [`seed`](Self::seed).
     #[must_use]
-    pub fn plant_seed(&self) -> u64 {
-        split_seed(self.seed, 2)
+    pub fn plant_stream_seed(&self) -> u64 {
+        split_seed(self.plant_seed.unwrap_or(self.seed), 2)
+    }
+}
+
+/// Rewrites a version-1 configuration's JSON as version 2 with the same meaning: the fields
+/// it left to defaults that changed get their version-1 values. Anything malformed is left for
+/// the reader to reject.
+fn upgrade_v1(value: &mut serde_json::Value) {
+    use serde_json::{Value, json};
+    let Value::Object(root) = value else { return };
+    root.insert("version".into(), json!(CONFIG_VERSION));
+    if let Some(Value::Object(plant)) = root.get_mut("plant") {
+        let servo = plant
+            .entry("servo")
+            .or_insert_with(|| serde_json::to_value(ServoConfig::lab_v1()).unwrap_or_default());
+        if let Value::Object(servo) = servo {
+            servo.entry("motor_speed").or_insert(json!(200.0));
+            servo.entry("output_speed").or_insert(Value::Null);
+        }
+    }
+    if let Some(Value::Object(controller)) = root.get_mut("controller") {
+        let old = Bounds::box_v1();
+        let bounds = controller
+            .entry("bounds")
+            .or_insert_with(|| serde_json::to_value(old).unwrap_or_default());
+        if let Value::Object(bounds) = bounds {
+            bounds
+                .entry("control_min")
+                .or_insert(json!(old.control_min));
+            bounds
+                .entry("control_max")
+                .or_insert(json!(old.control_max));
+            bounds.entry("cable_speed_max").or_insert(Value::Null);
+        }
     }
 }
 
@@ -329,6 +403,10 @@ pub struct StepRecord {
     pub slack: f64,
     /// Optimiser iterations.
     pub iterations: u32,
+    /// Whether the exact solver failed this step and its fallback was applied
+    /// ([`crate::solver::QpFallback`]).
+    #[serde(default)]
+    pub fallback: bool,
     /// Wall time of the controller step, s (measured; not deterministic).
     pub solver_time: f64,
 }
@@ -375,7 +453,7 @@ pub struct RunLog {
 /// The CSV header (without the optional timing column).
 pub const CSV_HEADER: &str = "step,time_s,ref_x_cm,ref_y_cm,ref_z_cm,ref_theta_rad,ref_alpha_rad,\
 x_cm,y_cm,z_cm,theta_rad,alpha_rad,est_x_cm,est_y_cm,est_z_cm,est_theta_rad,est_alpha_rad,\
-theta_dot_rad_s,alpha_dot_rad_s,dl1_cm,dl2_cm,dl3_cm,dl4_cm,error_cm,cost,slack,iterations";
+theta_dot_rad_s,alpha_dot_rad_s,dl1_cm,dl2_cm,dl3_cm,dl4_cm,error_cm,cost,slack,iterations,fallback";
 
 impl RunLog {
     /// An empty log for a run of `config` with room for `steps` records.
@@ -401,11 +479,12 @@ impl RunLog {
             }
             let _ = write!(
                 out,
-                ",{},{},{},{}",
+                ",{},{},{},{},{}",
                 r.tracking_error(),
                 r.cost,
                 r.slack,
-                r.iterations
+                r.iterations,
+                u8::from(r.fallback)
             );
             if timing {
                 let _ = write!(out, ",{}", r.solver_time * 1e6);
@@ -435,6 +514,11 @@ impl RunLog {
             feed(r.cost.to_bits());
             feed(r.slack.to_bits());
             feed(u64::from(r.iterations));
+            // Only a fallback step feeds a mark, so a run without one keeps the digest it had
+            // before fallbacks existed (old links replay to their old digest).
+            if r.fallback {
+                feed(0xfa11_bac4);
+            }
         }
         hash
     }
@@ -460,9 +544,17 @@ pub struct Metrics {
     pub final_error_cm: f64,
     /// Largest tracking error from 4 s on (`null` for shorter runs), cm.
     pub steady_error_cm: Option<f64>,
-    /// Response time: the earliest time after which the error stays within 5% of its initial
-    /// value for the rest of the run (`null` if it never settles), s.
+    /// Response time, relative: the earliest time after which the error stays within 5 % of
+    /// its initial value for the rest of the run (`null` if it never settles), s. On a plant
+    /// with an error floor near that 5 % (the lab plant) it measures the noise, not the
+    /// approach; see [`response_time_band_s`](Self::response_time_band_s).
     pub response_time_s: Option<f64>,
+    /// Response time, absolute: the earliest time after which the error stays within
+    /// [`RESPONSE_BAND_CM`] for the rest of the run (`null` if it never does), s. The paper's
+    /// "response time" (the time the tip takes to reach the path and stay on it) read with a
+    /// fixed band.
+    #[serde(default)]
+    pub response_time_band_s: Option<f64>,
     /// Set-point only: how far the tip passes the target along the start→target line, as a
     /// percentage of that distance, %.
     pub overshoot_percent: Option<f64>,
@@ -472,9 +564,21 @@ pub struct Metrics {
     pub solver_time_p99_us: f64,
     /// Largest slack `ε` any step needed (0 when the state bounds never bind).
     pub max_slack: f64,
+    /// Steps at which the exact solver failed and its fallback was applied (always 0 for the
+    /// swarms).
+    #[serde(default)]
+    pub fallbacks: usize,
     /// The log's digest, in hexadecimal (see [`RunLog::digest`]).
     pub digest: String,
 }
+
+/// The band of [`Metrics::response_time_band_s`], cm: the tip is "on the path" within 2 cm.
+/// About a tenth of the circle's 22 cm initial error, and twice the `lab` plant's error floor
+/// on it (after 3 s: 1.0 cm mean, 1.3 cm largest, seeds 0–9), so it times the approach and not
+/// the noise: 1.55–1.85 s on `lab` for every seed, where a 1 cm band is left and re-entered
+/// until the end (4 of 10 seeds never settle) and the relative 5 % (1.1 cm) settles at
+/// 5.1 ± 1.2 s. `docs/reproduction.md`, "Response time".
+pub const RESPONSE_BAND_CM: f64 = 2.0;
 
 /// The time from which `errors` stays within `band`, or `None`.
 fn settling_time(errors: &[f64], band: f64, period: f64) -> Option<f64> {
@@ -561,10 +665,12 @@ impl Metrics {
             final_error_cm: errors.last().copied().unwrap_or(0.0),
             steady_error_cm: steady,
             response_time_s: settling_time(&errors, 0.05 * initial, log.period),
+            response_time_band_s: settling_time(&errors, RESPONSE_BAND_CM, log.period),
             overshoot_percent: overshoot,
             solver_time_median_us: percentile(&times, 0.5),
             solver_time_p99_us: percentile(&times, 0.99),
             max_slack: log.records.iter().map(|r| r.slack).fold(0.0, f64::max),
+            fallbacks: log.records.iter().filter(|r| r.fallback).count(),
             digest: format!("{:016x}", log.digest()),
         }
     }
@@ -646,6 +752,7 @@ impl Planner {
             cost: step.solution.cost,
             slack: step.solution.slack,
             iterations: step.solution.iterations,
+            fallback: step.solution.fallback,
             solver_time,
         })
     }
@@ -671,6 +778,8 @@ pub struct Plan {
     pub slack: f64,
     /// Optimiser iterations.
     pub iterations: u32,
+    /// Whether the exact solver's fallback was applied.
+    pub fallback: bool,
     /// Wall time of the controller step, s.
     pub solver_time: f64,
 }
@@ -690,6 +799,7 @@ impl Plan {
             cost: self.cost,
             slack: self.slack,
             iterations: self.iterations,
+            fallback: self.fallback,
             solver_time: self.solver_time,
         }
     }
@@ -720,7 +830,8 @@ impl Experiment {
     /// The first invalid parameter.
     pub fn new(config: ExperimentConfig) -> Result<Self, CoreError> {
         let planner = Planner::new(&config)?;
-        let plant = SimulatedPlant::new(&config.plant, config.geometry, config.plant_seed())?;
+        let plant =
+            SimulatedPlant::new(&config.plant, config.geometry, config.plant_stream_seed())?;
         let log = RunLog::for_run(&config, planner.steps());
         Ok(Self {
             config,

@@ -11,12 +11,22 @@
 //! | `Θ → W` | [`tip_position`] | eq 6 scaled by `l` |
 //! | `(R, q) → Θ` | [`joint_from_pose`], [`joint_from_orientation`] | eqs 9–10 |
 //! | `W → Θ` | [`inverse_kinematics`] | from eq 6: `θ = 2·atan2(ρ, z)` |
+//! | `W → Θ`, nearest | [`nearest_reachable`] | eq 6: the closest point of the reachable surface |
 //! | `Θ̇ → Ẇ` | [`jacobian`] | eq 12, re-derived |
 //! | `Θ̇ → L̇` | [`cable_speeds`] | eq 29 |
 //!
 //! The tip position is `l·(cos α·g(θ), sin α·g(θ), h(θ))` with `g(θ) = (1 − cos θ)/θ` and
 //! `h(θ) = sin θ/θ`; near `θ = 0` both (and their derivatives) are evaluated by their Taylor
 //! series, so the straight robot is exactly `(0, 0, l)` and the Jacobian is smooth through it.
+//!
+//! A section of fixed length reaches only a 2-D surface of task space (eq 6 over
+//! `θ ∈ [0, 2π]`, `α ∈ (−π, π]`), so a point typed with rounded coordinates is almost never on
+//! it. [`inverse_kinematics`] is the closed form, exact on the surface; [`nearest_reachable`]
+//! returns the configuration whose tip is closest to any point, with that distance (the
+//! residual), and is the closed form itself, bit for bit, for points on the surface to rounding.
+//! Because `g(θ) ≥ 0` on `[0, 2π]`, the nearest tip lies in the half-plane through the axis and
+//! the point (`α = atan2(y, x)`), so the search is 1-D: over `θ`, for the distance from `(ρ, z)`
+//! to the planar curve `l·(g(θ), h(θ))`.
 
 use core::f64::consts::{FRAC_PI_2, PI, TAU};
 
@@ -287,12 +297,14 @@ pub fn joint_from_pose(rotation: &Matrix3<f64>, position: &Vector3<f64>) -> Join
     }
 }
 
-/// Inverse kinematics from a tip position alone, cm → rad.
+/// Inverse kinematics from a tip position alone, cm → rad: the closed form, exact on the
+/// reachable surface.
 ///
 /// With `ρ = hypot(x, y)`, eq 6 gives `ρ/z = (1 − cos θ)/sin θ = tan(θ/2)`, so
 /// `θ = 2·atan2(ρ, z)` (valid for `θ ∈ [0, 2π)`), and `α = atan2(y, x)`. A single section
 /// only reaches a surface of task space; for a point off it this returns the configuration with
-/// the same direction from the base, and [`reach_error`] says how far off the point was.
+/// the same direction from the base (not the nearest one: that is [`nearest_reachable`]), and
+/// [`reach_error`] says how far off the point was.
 #[must_use]
 pub fn inverse_kinematics(position: &Vector3<f64>) -> JointState {
     let rho = libm::hypot(position.x, position.y);
@@ -303,10 +315,163 @@ pub fn inverse_kinematics(position: &Vector3<f64>) -> JointState {
 }
 
 /// Distance, cm, from `position` to the tip position of [`inverse_kinematics`]`(position)`:
-/// zero (to rounding) for every reachable point.
+/// zero (to rounding) for every reachable point, and never below the distance to the surface
+/// ([`nearest_reachable`]'s residual).
 #[must_use]
 pub fn reach_error(geometry: &RobotGeometry, position: &Vector3<f64>) -> f64 {
     (tip_position(geometry, inverse_kinematics(position)) - position).norm()
+}
+
+/// Largest bending angle `θ` (rad) that [`nearest_reachable`] considers: the range of the closed
+/// form `2·atan2(ρ, z)`, closed at `2π` (the backbone a full circle, the tip back at the base).
+pub const THETA_MAX: f64 = TAU;
+
+/// Below this distance from the closed form's tip, relative to the length, a point is on the
+/// reachable surface to rounding and [`nearest_reachable`] returns the closed form as it is.
+const ON_SURFACE: f64 = 1e-12;
+
+/// Intervals of [`nearest_reachable`]'s coarse scan of `θ ∈ [0, 2π]` (π/32 ≈ 0.1 rad each).
+const SCAN_INTERVALS: usize = 64;
+
+/// Most Newton steps of [`nearest_reachable`] in one basin (it converges in about 5).
+const NEWTON_STEPS: usize = 40;
+
+/// Most halvings of one Newton step that does not descend.
+const HALVINGS: usize = 60;
+
+/// The reachable configuration nearest to a point, and how far the point is from it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Reach {
+    /// The configuration, rad: `θ ∈ [0, 2π]`, `α = atan2(y, x)` of the point.
+    pub joint: JointState,
+    /// Distance, cm, from the point to [`tip_position`]`(joint)`: 0 (to rounding) on the surface.
+    pub residual: f64,
+}
+
+/// Inverse kinematics that meets the point halfway, cm → rad: the configuration within
+/// `θ ∈ [0, `[`THETA_MAX`]`]`, `α ∈ (−π, π]` whose tip (eq 6) is nearest to `position`, and the
+/// distance between them.
+///
+/// On the surface (the closed form's tip within `10⁻¹²·l` of the point) this is
+/// [`inverse_kinematics`] bit for bit, so the round trip through [`tip_position`] is exact and
+/// the straight robot `(0, 0, l)` gives `θ = 0` exactly. Off it: `α = atan2(y, x)` (the nearest
+/// tip is in the point's half-plane because `g(θ) ≥ 0`; on the axis every `α` is as near and
+/// this one is kept) and `θ` minimises `d²(θ) = (l·g(θ) − ρ)² + (l·h(θ) − z)²`: a scan of
+/// [`SCAN_INTERVALS`]` + 1` values of `θ`, then safeguarded Newton on `d²` (its first and
+/// second derivatives from [`ShapeTerms`]) inside the bracket of each local minimum of the
+/// scan, keeping the best (and the closed form if it is no farther). About 100 evaluations of
+/// the shape functions, a few microseconds; `libm` only and a fixed sequence of operations, so
+/// the same bits on every target. Non-finite input gives a non-finite residual.
+#[must_use]
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // NaN residuals return at once
+pub fn nearest_reachable(geometry: &RobotGeometry, position: &Vector3<f64>) -> Reach {
+    let closed = inverse_kinematics(position);
+    let closed_residual = (tip_position(geometry, closed) - position).norm();
+    let l = geometry.length;
+    // `!(a > b)` also returns NaN residuals at once.
+    if !(closed_residual > ON_SURFACE * l) {
+        return Reach {
+            joint: closed,
+            residual: closed_residual,
+        };
+    }
+    let rho = libm::hypot(position.x, position.y);
+    let z = position.z;
+    // d²(θ) and its first two derivatives.
+    let profile = |theta: f64| {
+        let s = ShapeTerms::at(theta);
+        let u = l * s.g - rho;
+        let w = l * s.h - z;
+        [
+            u * u + w * w,
+            2.0 * l * (u * s.dg + w * s.dh),
+            2.0 * l * (l * (s.dg * s.dg + s.dh * s.dh) + u * s.ddg + w * s.ddh),
+        ]
+    };
+    #[allow(clippy::cast_precision_loss)]
+    let spacing = THETA_MAX / SCAN_INTERVALS as f64;
+    #[allow(clippy::cast_precision_loss)]
+    let node = |k: usize| k as f64 * spacing;
+    let scan: [f64; SCAN_INTERVALS + 1] = core::array::from_fn(|k| profile(node(k))[0]);
+    let mut best: Option<(f64, f64)> = None;
+    for k in 0..=SCAN_INTERVALS {
+        let left_higher = k == 0 || scan[k] < scan[k - 1];
+        let right_not_lower = k == SCAN_INTERVALS || scan[k] <= scan[k + 1];
+        if !(left_higher && right_not_lower) {
+            continue;
+        }
+        let lo = node(k.saturating_sub(1));
+        let hi = node((k + 1).min(SCAN_INTERVALS));
+        let (theta, d2) = newton_minimum(&profile, lo, hi, node(k));
+        if best.is_none_or(|(_, b)| d2 < b) {
+            best = Some((theta, d2));
+        }
+    }
+    let Some((theta, _)) = best else {
+        // Only NaN distances leave no minimum; the closed form then carries them.
+        return Reach {
+            joint: closed,
+            residual: closed_residual,
+        };
+    };
+    let joint = JointState::new(theta, closed.alpha);
+    let residual = (tip_position(geometry, joint) - position).norm();
+    if closed_residual <= residual {
+        Reach {
+            joint: closed,
+            residual: closed_residual,
+        }
+    } else {
+        Reach { joint, residual }
+    }
+}
+
+/// A local minimum of `f` on `[lo, hi]` from `start` by Newton's method on `f′`, safeguarded:
+/// a step must stay in the bracket and not increase `f` (else it is halved), except the small
+/// steps of the quadratically convergent end game; where `f″ ≤ 0` it heads for the downhill end
+/// of the bracket. `f` returns `[f, f′, f″]`. Returns `(θ, f(θ))`.
+// `!(a <= b)` on purpose: a NaN cost is never a decrease.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
+fn newton_minimum(f: &impl Fn(f64) -> [f64; 3], lo: f64, hi: f64, start: f64) -> (f64, f64) {
+    let mut t = start;
+    let mut here = f(t);
+    for _ in 0..NEWTON_STEPS {
+        let [value, slope, curvature] = here;
+        let convex = curvature > 0.0;
+        let target = if convex {
+            t - slope / curvature
+        } else if slope > 0.0 {
+            lo
+        } else {
+            hi
+        };
+        let mut next = target.clamp(lo, hi);
+        if next == t || !next.is_finite() {
+            break;
+        }
+        // Within 1e-6 rad of a convex minimum Newton converges quadratically: accept its steps
+        // as they are, whose decrease is below the rounding of `f`.
+        let end_game = convex && (next - t).abs() <= 1e-6;
+        let mut there = f(next);
+        if !end_game {
+            let mut halvings = 0;
+            while !(there[0] <= value) && halvings < HALVINGS {
+                next = 0.5 * (t + next);
+                there = f(next);
+                halvings += 1;
+            }
+            if !(there[0] <= value) {
+                break;
+            }
+        }
+        let moved = (next - t).abs();
+        t = next;
+        here = there;
+        if moved <= 4.0 * f64::EPSILON * (1.0 + t) {
+            break;
+        }
+    }
+    (t, here[0])
 }
 
 /// The analytic Jacobian `J(Θ) = ∂(x, y, z)/∂(θ, α)`, cm/rad (eq 12, re-derived; the printed
@@ -676,6 +841,246 @@ mod tests {
             // An inextensible backbone: the chord never exceeds its length.
             let g = RobotGeometry::default();
             prop_assert!(tip_position(&g, j).norm() <= g.length * (1.0 + 1e-14));
+        }
+    }
+
+    /// The paper's check value as the README types it, rounded to 0.01 cm.
+    const README_POINT: [f64; 3] = [10.69, 18.52, 5.73];
+
+    /// Distance from `p` to the tip at `(θ, α)`.
+    fn distance(g: &RobotGeometry, theta: f64, alpha: f64, p: &Vector3<f64>) -> f64 {
+        (tip_position(g, JointState::new(theta, alpha)) - p).norm()
+    }
+
+    /// The unit normal of the reachable surface at `j` (θ away from 0).
+    fn surface_normal(g: &RobotGeometry, j: JointState) -> Vector3<f64> {
+        let jac = jacobian(g, j);
+        jac.column(0).cross(&jac.column(1)).normalize()
+    }
+
+    /// Checks what every answer of [`nearest_reachable`] must satisfy at `p`: joint limits, the
+    /// residual is the distance to its tip and at most the closed form's, and no nearby
+    /// configuration is closer.
+    fn assert_nearest(g: &RobotGeometry, p: &Vector3<f64>) -> Reach {
+        let reach = nearest_reachable(g, p);
+        let Reach { joint, residual } = reach;
+        assert!(
+            (0.0..=THETA_MAX).contains(&joint.theta),
+            "θ = {}",
+            joint.theta
+        );
+        assert!(
+            joint.alpha > -PI && joint.alpha <= PI,
+            "α = {}",
+            joint.alpha
+        );
+        let to_tip = distance(g, joint.theta, joint.alpha, p);
+        assert!(
+            (to_tip - residual).abs() <= 1e-12 * g.length,
+            "{to_tip} vs {residual}"
+        );
+        assert!(
+            residual <= reach_error(g, p),
+            "{p}: {residual} > the closed form's"
+        );
+        // Rounding of the distance near its minimum: its square is flat there.
+        let slack = 1e-9 * g.length;
+        for step in [1e-7, 1e-4, 1e-2, 0.3] {
+            for (dt, da) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (1.0, 1.0)] {
+                let theta = (joint.theta + dt * step).clamp(0.0, THETA_MAX);
+                let other = distance(g, theta, joint.alpha + da * step, p);
+                assert!(
+                    residual <= other + slack,
+                    "{p}: ({theta}, {}) is at {other} < {residual}",
+                    joint.alpha + da * step
+                );
+            }
+        }
+        reach
+    }
+
+    #[test]
+    fn nearest_on_the_surface_is_the_closed_form() {
+        let g = RobotGeometry::default();
+        let p = tip_position(&g, JointState::new(PAPER_THETA, PAPER_ALPHA));
+        let reach = nearest_reachable(&g, &p);
+        assert_eq!(reach.joint, inverse_kinematics(&p));
+        assert!(reach.residual < 1e-13, "{}", reach.residual);
+        assert!((reach.joint.theta - PAPER_THETA).abs() < 1e-12);
+        assert!((reach.joint.alpha - PAPER_ALPHA).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nearest_through_the_straight_pose() {
+        let g = RobotGeometry::default();
+        // On the surface: exactly straight, exactly no residual.
+        let straight = nearest_reachable(&g, &Vector3::new(0.0, 0.0, g.length));
+        assert_eq!(straight.joint, JointState::new(0.0, 0.0));
+        assert_eq!(straight.residual, 0.0);
+        // On the axis, off the surface: above l/2 the straight tip is still the nearest.
+        for z in [31.0, 29.9, 20.0, 16.0] {
+            let p = Vector3::new(0.0, 0.0, z);
+            let reach = assert_nearest(&g, &p);
+            assert_eq!(reach.joint.theta, 0.0, "z = {z}");
+            assert!(
+                (reach.residual - (g.length - z).abs()).abs() < 1e-12,
+                "z = {z}"
+            );
+        }
+        // Below l/2 the tip folded back onto the base (θ = 2π) is nearer.
+        for z in [14.0, 8.0, 0.5] {
+            let low = assert_nearest(&g, &Vector3::new(0.0, 0.0, z));
+            assert!(
+                low.joint.theta > PI && low.residual <= z + 1e-12,
+                "z = {z}: {low:?}"
+            );
+        }
+        // Just beside the axis the answer moves continuously through the series branch.
+        for x in [1e-9, 1e-6, 1e-3, 0.05] {
+            let p = Vector3::new(x, -x, 29.5);
+            let reach = assert_nearest(&g, &p);
+            assert!(reach.joint.theta < 0.01, "x = {x}: {reach:?}");
+            assert!((reach.residual - 0.5).abs() < 1e-3, "x = {x}: {reach:?}");
+        }
+    }
+
+    #[test]
+    fn nearest_meets_the_readme_point_halfway() {
+        let g = RobotGeometry::default();
+        let p = Vector3::from(README_POINT);
+        assert!(
+            reach_error(&g, &p) > 1e-4,
+            "the rounded point is off the surface"
+        );
+        let reach = assert_nearest(&g, &p);
+        assert!(reach.residual > 0.0 && reach.residual < 1e-3, "{reach:?}");
+        assert!((reach.joint.theta - PAPER_THETA).abs() < 1e-3, "{reach:?}");
+        assert!((reach.joint.alpha - PAPER_ALPHA).abs() < 1e-3, "{reach:?}");
+        // The error is along the surface normal: no first-order improvement is left.
+        let miss = tip_position(&g, reach.joint) - p;
+        let along = jacobian(&g, reach.joint).transpose() * miss;
+        assert!(along.norm() < 1e-9 * g.length, "{along}");
+    }
+
+    #[test]
+    fn nearest_of_the_base_is_the_closed_circle() {
+        // θ = 2π folds the tip back onto the base: the nearest configuration of the origin.
+        let g = RobotGeometry::default();
+        let reach = assert_nearest(&g, &Vector3::zeros());
+        assert!((reach.joint.theta - THETA_MAX).abs() < 1e-9, "{reach:?}");
+        assert!(reach.residual < 1e-12, "{reach:?}");
+    }
+
+    #[test]
+    fn unreachable_far_points_keep_a_large_residual() {
+        let g = RobotGeometry::default();
+        for p in [
+            Vector3::new(100.0, 0.0, 0.0),
+            Vector3::new(-40.0, 25.0, 60.0),
+            Vector3::new(0.0, 0.0, -80.0),
+            Vector3::new(3.0, -70.0, -10.0),
+            Vector3::new(1e6, 1e6, 1e6),
+        ] {
+            let reach = assert_nearest(&g, &p);
+            // No tip is farther than l from the base.
+            assert!(
+                reach.residual >= p.norm() - g.length - 1e-9,
+                "{p}: {reach:?}"
+            );
+            assert!(
+                reach.residual > 0.9 * (p.norm() - g.length),
+                "{p}: {reach:?}"
+            );
+        }
+        let above = nearest_reachable(&g, &Vector3::new(0.0, 0.0, 100.0));
+        assert_eq!(above.joint.theta, 0.0);
+        assert!((above.residual - 70.0).abs() < 1e-12);
+        let nan = nearest_reachable(&g, &Vector3::new(f64::NAN, 0.0, 1.0));
+        assert!(nan.residual.is_nan());
+    }
+
+    #[test]
+    fn nearest_is_deterministic() {
+        let g = RobotGeometry::default();
+        let p = Vector3::new(-7.25, 3.5, 12.0);
+        let a = nearest_reachable(&g, &p);
+        let b = nearest_reachable(&g, &p);
+        assert_eq!(a.joint.theta.to_bits(), b.joint.theta.to_bits());
+        assert_eq!(a.joint.alpha.to_bits(), b.joint.alpha.to_bits());
+        assert_eq!(a.residual.to_bits(), b.residual.to_bits());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(1000))]
+
+        #[test]
+        fn nearest_round_trips_surface_points(
+            theta in 1e-9..(THETA_MAX - 1e-3),
+            alpha in -PI..PI,
+            length in 5.0f64..60.0,
+        ) {
+            let g = RobotGeometry { length, ..RobotGeometry::default() };
+            let j = JointState::new(theta, alpha);
+            let p = tip_position(&g, j);
+            let reach = nearest_reachable(&g, &p);
+            prop_assert_eq!(reach.joint, inverse_kinematics(&p));
+            prop_assert!(reach.residual < 1e-12 * length, "{}", reach.residual);
+            prop_assert!((reach.joint.theta - theta).abs() < 1e-9, "θ {} → {}", theta,
+                reach.joint.theta);
+            prop_assert!(wrap_angle(reach.joint.alpha - alpha).abs() < 1e-9);
+            prop_assert!((tip_position(&g, reach.joint) - p).norm() < 1e-12 * length);
+        }
+
+        #[test]
+        fn nearest_undoes_a_step_along_the_normal(
+            theta in 0.2f64..2.8,
+            alpha in -3.1f64..3.1,
+            offset in -0.8f64..0.8,
+        ) {
+            // A point `offset` cm off the surface along its normal, closer than the surface's
+            // radii of curvature: the nearest configuration is where it came from.
+            let g = RobotGeometry::default();
+            let j = JointState::new(theta, alpha);
+            let p = tip_position(&g, j) + offset * surface_normal(&g, j);
+            let reach = assert_nearest(&g, &p);
+            prop_assert!((reach.residual - offset.abs()).abs() < 1e-9,
+                "{} vs {offset}", reach.residual);
+            prop_assert!((reach.joint.theta - theta).abs() < 1e-7, "θ {theta} → {:?}", reach);
+            prop_assert!(wrap_angle(reach.joint.alpha - alpha).abs() < 1e-7);
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        #[test]
+        fn nearest_beats_a_dense_grid(
+            x in -45.0f64..45.0,
+            y in -45.0f64..45.0,
+            z in -45.0f64..45.0,
+        ) {
+            // Brute force over θ ∈ [0, 2π] × α ∈ (−π, π]: the answer is at least as near as the
+            // best of 1024 × 96 configurations (less the grid's own coarseness, which only
+            // helps the grid if our search missed a basin).
+            let g = RobotGeometry::default();
+            let p = Vector3::new(x, y, z);
+            let reach = assert_nearest(&g, &p);
+            let mut grid_best = f64::INFINITY;
+            for a in 0..96 {
+                let alpha = -PI + TAU * (f64::from(a) + 0.5) / 96.0;
+                for t in 0..=1024 {
+                    let theta = THETA_MAX * f64::from(t) / 1024.0;
+                    grid_best = grid_best.min(distance(&g, theta, alpha, &p));
+                }
+            }
+            prop_assert!(reach.residual <= grid_best + 1e-9, "{p}: {reach:?} vs grid {grid_best}");
+            // And the grid, with α in the point's half-plane, gets close to it.
+            let alpha = reach.joint.alpha;
+            let plane_best = (0..=4096)
+                .map(|t| distance(&g, THETA_MAX * f64::from(t) / 4096.0, alpha, &p))
+                .fold(f64::INFINITY, f64::min);
+            prop_assert!(plane_best >= reach.residual - 1e-9);
+            prop_assert!(plane_best - reach.residual < 0.01, "{plane_best} vs {reach:?}");
         }
     }
 }

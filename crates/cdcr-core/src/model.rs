@@ -31,34 +31,88 @@ pub type AugmentedVector = SVector<f64, AUGMENTED_DIM>;
 /// Largest prediction horizon accepted, steps (a guard against absurd settings).
 pub const MAX_PREDICTION_HORIZON: usize = 500;
 
+/// How [`Horizon::control`] counts the control horizon `Md`.
+///
+/// The paper's Table 1 gives `Md = 1`, and its decision vector is printed
+/// `ΔW = [Δw(t|t) … Δw(t+Md|t)]`: `Md + 1` increments. Read that way its `Md = 1` is two free
+/// increments (a 4-variable QP); read as "`Md` control moves" (this project's reading, and the
+/// usual one in MPC texts) it is one. `PAPER.md` discusses both.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControlReading {
+    /// `control` is the number of free increments (`Md` moves). The default.
+    #[default]
+    Moves,
+    /// `control` is the paper's printed `Md`: `Md + 1` free increments.
+    Paper,
+}
+
+impl ControlReading {
+    /// Its name in configurations and table headers: `moves` or `paper`.
+    #[must_use]
+    pub const fn name(self) -> &'static str {
+        match self {
+            ControlReading::Moves => "moves",
+            ControlReading::Paper => "paper",
+        }
+    }
+}
+
 /// Prediction and control horizons (Table 1: `Mq = 20`, `Md = 1`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Horizon {
     /// Prediction horizon `Mq`, steps.
     pub prediction: usize,
-    /// Control horizon `Md`, steps: the number of free increments; after them the last control
-    /// error is held.
+    /// Control horizon `Md`, steps, counted as [`reading`](Self::reading) says: the free
+    /// increments are [`moves`](Self::moves); after them the last control error is held.
     pub control: usize,
+    /// How `control` is read: `moves` (the default: `Md` free increments) or `paper` (the
+    /// paper's printed `ΔW`, `Md + 1` free increments).
+    #[serde(default)]
+    pub reading: ControlReading,
 }
 
 impl Default for Horizon {
     fn default() -> Self {
-        Self {
-            prediction: 20,
-            control: 1,
-        }
+        Self::new(20, 1)
     }
 }
 
 impl Horizon {
-    /// Checks `MAX_PREDICTION_HORIZON ≥ Mq ≥ Md ≥ 1`.
+    /// `Mq = prediction`, `Md = control` moves.
+    #[must_use]
+    pub const fn new(prediction: usize, control: usize) -> Self {
+        Self {
+            prediction,
+            control,
+            reading: ControlReading::Moves,
+        }
+    }
+
+    /// The number of free control increments: `control`, or `control + 1` under the paper's
+    /// reading.
+    #[must_use]
+    pub const fn moves(&self) -> usize {
+        match self.reading {
+            ControlReading::Moves => self.control,
+            ControlReading::Paper => self.control + 1,
+        }
+    }
+
+    /// The same horizon with `control` counted in moves (what the optimisation uses).
+    #[must_use]
+    pub const fn in_moves(&self) -> Self {
+        Self::new(self.prediction, self.moves())
+    }
+
+    /// Checks `MAX_PREDICTION_HORIZON ≥ Mq ≥ moves ≥ 1` (and `control ≥ 1`).
     ///
     /// # Errors
     /// [`CoreError::InvalidHorizon`] otherwise.
     pub fn validate(&self) -> Result<(), CoreError> {
         if self.control == 0
-            || self.control > self.prediction
+            || self.moves() > self.prediction
             || self.prediction > MAX_PREDICTION_HORIZON
         {
             return Err(CoreError::InvalidHorizon {
@@ -168,12 +222,14 @@ pub struct Prediction {
 }
 
 impl Prediction {
-    /// Zeroed matrices for `horizon`.
+    /// Zeroed matrices for `horizon` (its control horizon counted in
+    /// [`moves`](Horizon::moves): [`horizon`](Self::horizon) returns it so).
     ///
     /// # Errors
     /// [`CoreError::InvalidHorizon`] for a bad horizon.
     pub fn new(horizon: Horizon) -> Result<Self, CoreError> {
         horizon.validate()?;
+        let horizon = horizon.in_moves();
         let rows = STATE_DIM * horizon.prediction;
         Ok(Self {
             horizon,
@@ -218,7 +274,7 @@ impl Prediction {
         }
     }
 
-    /// The horizon these matrices are for.
+    /// The horizon these matrices are for, `control` in moves.
     #[must_use]
     pub fn horizon(&self) -> Horizon {
         self.horizon
@@ -337,7 +393,7 @@ mod tests {
         ) {
             #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
             let md = 1 + ((mq - 1) as f64 * md_frac) as usize;
-            let horizon = Horizon { prediction: mq, control: md };
+            let horizon = Horizon::new(mq, md);
             let discrete = ErrorModel::linearize(&RobotGeometry::default(), &reference(theta, alpha, rates))
                 .discretize(period);
             let mut prediction = Prediction::new(horizon).expect("valid horizon");
@@ -371,49 +427,32 @@ mod tests {
 
     #[test]
     fn horizons_are_validated() {
-        assert!(
-            Horizon {
-                prediction: 20,
-                control: 1
-            }
-            .validate()
-            .is_ok()
-        );
-        assert!(
-            Horizon {
-                prediction: 5,
-                control: 5
-            }
-            .validate()
-            .is_ok()
-        );
+        assert!(Horizon::new(20, 1).validate().is_ok());
+        assert!(Horizon::new(5, 5).validate().is_ok());
         assert!(matches!(
-            Horizon {
-                prediction: 3,
-                control: 4
-            }
-            .validate(),
+            Horizon::new(3, 4).validate(),
             Err(CoreError::InvalidHorizon {
                 prediction: 3,
                 control: 4
             })
         ));
-        assert!(
-            Horizon {
-                prediction: 3,
-                control: 0
-            }
-            .validate()
-            .is_err()
-        );
-        assert!(
-            Horizon {
-                prediction: 100_000,
-                control: 1
-            }
-            .validate()
-            .is_err()
-        );
+        assert!(Horizon::new(3, 0).validate().is_err());
+        assert!(Horizon::new(100_000, 1).validate().is_err());
+        // The paper's reading counts one more move: Md = 5 of Mq = 5 is 6 moves, too many.
+        let paper = |prediction, control| Horizon {
+            reading: ControlReading::Paper,
+            ..Horizon::new(prediction, control)
+        };
+        assert_eq!(paper(20, 1).moves(), 2);
+        assert_eq!(paper(20, 1).in_moves(), Horizon::new(20, 2));
+        assert!(paper(5, 4).validate().is_ok());
+        assert!(paper(5, 5).validate().is_err());
+        let read: Horizon = serde_json::from_str(r#"{"prediction": 20, "control": 1}"#).unwrap();
+        assert_eq!(read, Horizon::new(20, 1));
+        let read: Horizon =
+            serde_json::from_str(r#"{"prediction": 20, "control": 1, "reading": "paper"}"#)
+                .unwrap();
+        assert_eq!(read.moves(), 2);
     }
 
     #[test]

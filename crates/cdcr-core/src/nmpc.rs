@@ -121,8 +121,9 @@ pub struct RolloutCost {
     pub cost: f64,
     /// That slack `ε`: the largest violation of a state bound over the horizon (rad for `θ`).
     pub slack: f64,
-    /// Sum of squared violations of the control bounds beyond the first step, (rad/s)²
-    /// (always 0 for `Md = 1`); the swarm adds it to `cost` weighted by `μ`.
+    /// Sum of squared violations of the control bounds beyond the first step, (rad/s)², and of
+    /// the cable-speed bound at every free move, (cm/s)², on the rollout's own states; the
+    /// swarm adds it to `cost` weighted by `μ`.
     pub control_violation: f64,
 }
 
@@ -224,6 +225,8 @@ pub struct RolloutObjective {
     penalty: f64,
     control_min: [f64; CONTROL_DIM],
     control_max: [f64; CONTROL_DIM],
+    /// `(r, v)`: the routing radius (cm) and the cable-speed bound (cm/s), if bounded.
+    cable: Option<(f64, f64)>,
     /// Whether the rollout follows the reference's rates ([`NmpcConfig::reference_feedforward`]).
     feedforward: bool,
     /// What the increments act on: `w̃(k−1) = h(k−1) − h_d(k)` when following the reference's
@@ -254,13 +257,14 @@ impl RolloutObjective {
     ) {
         let bounds = &config.bounds;
         let feedforward = config.reference_feedforward;
-        self.horizon = config.horizon;
+        self.horizon = config.horizon.in_moves();
         self.period = period;
         self.length = geometry.length;
         self.weights = config.weights;
         self.penalty = config.qpso.swarm.penalty;
         self.control_min = bounds.control_min;
         self.control_max = bounds.control_max;
+        self.cable = bounds.cable_speed_max.map(|v| (geometry.routing_radius, v));
         self.feedforward = feedforward;
         self.held = if feedforward {
             let now = reference.at(0).control;
@@ -271,7 +275,7 @@ impl RolloutObjective {
         increment_box(
             bounds,
             previous_control,
-            config.horizon.control,
+            self.horizon.control,
             &mut self.lower,
             &mut self.upper,
         );
@@ -307,7 +311,7 @@ impl RolloutObjective {
         }
         // |w̃_α| (or |α̇|) over the box, and after Md − 1 further increments, bounds the lag of
         // α behind the path.
-        let md = config.horizon.control;
+        let md = self.horizon.control;
         let first_rate = (self.held[1] + self.lower[1])
             .abs()
             .max((self.held[1] + self.upper[1]).abs());
@@ -356,6 +360,25 @@ impl RolloutObjective {
         }
     }
 
+    /// The squared excess of the fastest cable over the bound (eq 29) at the rollout's state
+    /// `at` under the rate `h`, (cm/s)²; 0 when within it or unbounded.
+    #[inline(always)]
+    fn cable_excess(&self, at: &JointAngles, h: [f64; CONTROL_DIM]) -> f64 {
+        match self.cable {
+            Some((r, v)) => {
+                let along = r * h[0];
+                let across = r * at.theta.max(0.0) * h[1];
+                let (s, c) = (at.alpha.sin, at.alpha.cos);
+                let fastest = (along * c - across * s)
+                    .abs()
+                    .max((along * s + across * c).abs());
+                let excess = (fastest - v).max(0.0);
+                excess * excess
+            }
+            None => 0.0,
+        }
+    }
+
     /// The rollout following the reference's rates: `h(k+j) = h_d(k+j) + w̃(k+j)`.
     #[inline(always)]
     fn rollout_on_path(&self, x: &[f64], count: usize, i: usize) -> RolloutCost {
@@ -396,6 +419,8 @@ impl RolloutObjective {
                     own = StepTurn::of(error, period);
                 }
                 turn = target.reference_turn.by(own);
+                control_violation +=
+                    self.cable_excess(&at, [target.rate[0] + error[0], target.rate[1] + error[1]]);
             } else {
                 // w̃ is held: the turn changes only where the reference's rate does.
                 if target.rate_changed[0] {
@@ -452,6 +477,9 @@ impl RolloutObjective {
                     control_violation += v * v;
                 }
                 turn = StepTurn::of(rate, period);
+            }
+            if j < md {
+                control_violation += self.cable_excess(&at, rate);
             }
             // Θ(k+j+1) = Θ(k+j) + T·h(k+j), and the angle-addition recurrences alongside.
             at.theta += period * rate[0];
@@ -669,12 +697,15 @@ impl NonlinearController {
             .solver
             .minimize_observed(&mut self.objective, warm, observer);
         let value = self.objective.assess(&result.position)?;
-        let bounds = &self.config.bounds;
-        let mut control = [0.0; CONTROL_DIM];
-        for c in 0..CONTROL_DIM {
-            control[c] = (self.previous_control[c] + result.position[c])
-                .clamp(bounds.control_min[c], bounds.control_max[c]);
-        }
+        let control = self.config.bounds.limit(
+            self.geometry.routing_radius,
+            measured[3],
+            measured[4],
+            [
+                self.previous_control[0] + result.position[0],
+                self.previous_control[1] + result.position[1],
+            ],
+        );
         self.previous_control = control;
         match &mut self.previous_solution {
             Some(previous) => previous.clone_from(&result.position),
@@ -686,6 +717,7 @@ impl NonlinearController {
             cost: value.cost,
             iterations: u32::try_from(result.iterations).unwrap_or(u32::MAX),
             evaluations: u32::try_from(result.evaluations).unwrap_or(u32::MAX),
+            fallback: false,
         };
         Ok(ControllerStep { control, solution })
     }
@@ -754,10 +786,7 @@ mod tests {
     #[test]
     fn configuration_round_trips_and_rejects_unknown_fields() {
         let config = NmpcConfig {
-            horizon: Horizon {
-                prediction: 10,
-                control: 2,
-            },
+            horizon: Horizon::new(10, 2),
             ..NmpcConfig::default()
         };
         let json = serde_json::to_string(&config).expect("serialise");
@@ -781,10 +810,7 @@ mod tests {
     #[test]
     fn invalid_settings_are_refused_by_name() {
         let bad_horizon = NmpcConfig {
-            horizon: Horizon {
-                prediction: 2,
-                control: 3,
-            },
+            horizon: Horizon::new(2, 3),
             ..NmpcConfig::default()
         };
         assert!(matches!(
@@ -819,10 +845,7 @@ mod tests {
         let window = reference.window(3);
         let measured = reference.samples[3].state;
         for (md, reference_feedforward) in [(1, true), (3, true), (1, false), (3, false)] {
-            let horizon = Horizon {
-                prediction: 20,
-                control: md,
-            };
+            let horizon = Horizon::new(20, md);
             let mut nonlinear = controller(NmpcConfig {
                 horizon,
                 reference_feedforward,
@@ -952,10 +975,8 @@ mod tests {
     fn later_control_bounds_are_penalised_not_boxed() {
         let reference = circle();
         let mut nonlinear = controller(NmpcConfig {
-            horizon: Horizon {
-                prediction: 6,
-                control: 3,
-            },
+            horizon: Horizon::new(6, 3),
+            bounds: Bounds::box_v1(),
             ..NmpcConfig::default()
         });
         nonlinear.set_previous_control([1.7, 1.0]);

@@ -5,8 +5,14 @@
 //! the values that differ from that base, as dotted paths into the configuration's JSON form:
 //!
 //! ```text
-//! v=1&task=circle&controller=qpso-mpc&plant=lab&seed=3&controller.solver.particles=80
+//! v=2&task=circle&controller=qpso-mpc&plant=lab&seed=3&controller.solver.particles=80
 //! ```
+//!
+//! `v` names the version of the defaults the base is built from, so a link keeps its meaning
+//! when the defaults change. `v=1` links (made until December 2026) are read against the first
+//! defaults: the `lab` servo at 200 rpm *motor* speed (3.49 cm/s of cable) and the control box
+//! `|θ̇| ≤ 2, |α̇| ≤ 4` without a cable-speed bound; `v=2` against the current ones. Links are
+//! always written as `v=2`.
 //!
 //! Arrays are written `1,1,1,10,10`, arrays of arrays `0,0,30;10,0,25;` (a `;` after each inner
 //! array). Decoding rebuilds the base, applies the values, and then reads the result exactly as a
@@ -18,6 +24,7 @@ use core::fmt::Write as _;
 
 use serde_json::{Map, Number, Value};
 
+use crate::cost::Bounds;
 use crate::experiment::{CONFIG_VERSION, ConfigError, ControllerSpec, ExperimentConfig};
 use crate::plant::PlantConfig;
 use crate::trajectory::Task;
@@ -40,7 +47,10 @@ pub enum ShareError {
     #[error("bad shared experiment: {0}")]
     Bad(String),
     /// The version is missing or not one this build reads.
-    #[error("unsupported shared-experiment version {found:?}: this build reads v={expected}")]
+    #[error(
+        "unsupported shared-experiment version {found:?}: this build reads v=1 (the first \
+         defaults, until December 2026) and v={expected}"
+    )]
     Version {
         /// The version found.
         found: Option<String>,
@@ -59,8 +69,12 @@ fn preset_name(plant: &PlantConfig) -> Option<&'static str> {
         .find(|name| PlantConfig::preset(name).as_ref() == Some(plant))
 }
 
-/// The base a query's pairs are relative to.
+/// The versions of the defaults a link may name.
+pub const LINK_VERSIONS: [u32; 2] = [1, CONFIG_VERSION];
+
+/// The base a query's pairs are relative to, built from version `version` of the defaults.
 fn base(
+    version: u32,
     task: &str,
     controller: &str,
     plant: &str,
@@ -74,10 +88,16 @@ fn base(
     } else {
         Task::from_name(task).ok_or_else(|| ShareError::Bad(format!("unknown task '{task}'")))?
     };
-    let controller = ControllerSpec::from_name(controller)
+    let mut controller = ControllerSpec::from_name(controller)
         .ok_or_else(|| ShareError::Bad(format!("unknown controller '{controller}'")))?;
-    let plant = PlantConfig::preset(plant)
+    let plant = PlantConfig::preset_of(plant, version)
         .ok_or_else(|| ShareError::Bad(format!("unknown plant '{plant}'")))?;
+    if version == 1 {
+        match &mut controller {
+            ControllerSpec::Linear(c) => c.bounds = Bounds::box_v1(),
+            ControllerSpec::Nonlinear(c) => c.bounds = Bounds::box_v1(),
+        }
+    }
     Ok(ExperimentConfig::paper(task, controller, plant, seed))
 }
 
@@ -92,7 +112,7 @@ pub fn to_query(config: &ExperimentConfig) -> String {
         config.seed
     );
     if let (Ok(base), Ok(full)) = (
-        base(task, controller, plant, config.seed),
+        base(CONFIG_VERSION, task, controller, plant, config.seed),
         serde_json::to_value(config),
     ) && let Ok(base) = serde_json::to_value(&base)
     {
@@ -300,13 +320,15 @@ pub fn from_query(text: &str) -> Result<ExperimentConfig, ShareError> {
             .find(|(k, _)| k == name)
             .map(|(_, v)| v.clone())
     };
-    let version = take("v");
-    if version.as_deref() != Some(&CONFIG_VERSION.to_string()) {
-        return Err(ShareError::Version {
-            found: version,
+    let found = take("v");
+    let version = found
+        .as_deref()
+        .and_then(|v| v.parse::<u32>().ok())
+        .filter(|v| LINK_VERSIONS.contains(v))
+        .ok_or(ShareError::Version {
+            found,
             expected: CONFIG_VERSION,
-        });
-    }
+        })?;
     let seed = match take("seed") {
         Some(s) => s
             .parse::<u64>()
@@ -314,6 +336,7 @@ pub fn from_query(text: &str) -> Result<ExperimentConfig, ShareError> {
         None => 0,
     };
     let base = base(
+        version,
         take("task").as_deref().unwrap_or("circle"),
         take("controller").as_deref().unwrap_or("qpso-mpc"),
         take("plant").as_deref().unwrap_or("lab"),
@@ -439,7 +462,7 @@ mod tests {
         let good = to_query(&every_builtin()[0]);
         let cases = [
             ("", "version"),
-            ("v=2&task=circle", "version"),
+            ("v=3&task=circle", "version"),
             (&good.replace("task=setpoint", "task=moonwalk"), "moonwalk"),
             (
                 &format!("{good}&controller.solver.particles=1000000"),

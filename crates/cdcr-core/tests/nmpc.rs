@@ -131,19 +131,13 @@ fn objective_equals_the_scalar_rollout(reference_feedforward: bool) {
     tight.bounds.state_max[3] = Some(0.35);
     tight.bounds.state_min[0] = Some(-1.0);
     let mut long_control = NmpcConfig {
-        horizon: Horizon {
-            prediction: 12,
-            control: 4,
-        },
+        horizon: Horizon::new(12, 4),
         ..NmpcConfig::default()
     };
     long_control.bounds.control_max = [0.6, 4.0];
     // A horizon over which α may turn by more than 2π: the general wrap.
     let long_horizon = NmpcConfig {
-        horizon: Horizon {
-            prediction: 45,
-            control: 1,
-        },
+        horizon: Horizon::new(45, 1),
         ..NmpcConfig::default()
     };
     let cases = [

@@ -213,8 +213,9 @@ pub struct RigLimits {
 
 impl RigLimits {
     /// The limits of a robot of `geometry` on servos as fast as `cable_speed_max` (cm/s):
-    /// the core's default bounds (`θ ≤ 5π/6 + 0.3`, `|θ̇| ≤ 2`, `|α̇| ≤ 4` rad/s), and the cable
-    /// travel `r·θ_max` that bend needs.
+    /// `θ ≤ 5π/6 + 0.3`, the core's default joint-rate box (`|θ̇| ≤ 10`, `|α̇| ≤ 10`
+    /// rad/s: a sanity limit; what the servos impose is `cable_speed_max`, checked per cable
+    /// step), and the cable travel `r·θ_max` that bend needs.
     #[must_use]
     pub fn for_robot(geometry: &RobotGeometry, cable_speed_max: f64) -> Self {
         let bounds = Bounds::default();
@@ -682,13 +683,13 @@ mod tests {
         }
         let s = rig.sample().unwrap();
         assert!(s.truth.unwrap()[3] > 0.3, "{s:?}");
-        assert!(rig.apply([5.0, 0.0], 0.05).is_err(), "rate limit");
+        assert!(rig.apply([11.0, 0.0], 0.05).is_err(), "rate limit");
         assert!(rig.command_cables([99.0, 0.0, 0.0, 0.0], 0.05).is_err());
         let t = rig.sample().unwrap().cable_targets;
         assert!(
-            rig.command_cables([t[0] + 1.0, t[1], t[2], t[3]], 0.05)
+            rig.command_cables([t[0] + 1.2, t[1], t[2], t[3]], 0.05)
                 .is_err(),
-            "1 cm in 50 ms is faster than the servos"
+            "1.2 cm in 50 ms (24 cm/s) is faster than the servos (20.9 cm/s)"
         );
         rig.estop().unwrap();
         assert!(rig.apply([0.1, 0.0], 0.05).is_err());

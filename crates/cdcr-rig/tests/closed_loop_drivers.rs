@@ -25,7 +25,7 @@ fn through_drivers(config: &ExperimentConfig, servo: ServoProtocol, plant: &str)
     let rig_config = RigConfig {
         servo,
         plant: plant.into(),
-        seed: config.plant_seed(),
+        seed: config.plant_stream_seed(),
         ..RigConfig::default()
     };
     let mut rig = SimulatedDriverRig::lockstep(&rig_config).unwrap();

@@ -216,7 +216,7 @@ fn a_cia402_drive_without_velocity_actual_runs_the_circle() {
     let (_, pure) = run(&config, &mut || 0.0).unwrap();
     let rig_config = RigConfig {
         servo: ServoProtocol::Cia402,
-        seed: config.plant_seed(),
+        seed: config.plant_stream_seed(),
         ..RigConfig::default()
     };
     // The devices without 0x606C, driven through the drivers in lockstep.

@@ -51,13 +51,13 @@ fn after_idling_the_rigs_track_as_the_pure_simulation_does() {
         let pure = run(&config, &mut || 0.0).unwrap().1.mean_error_cm;
         for idle in [1.0, 3.0] {
             let mut plant =
-                PlantRig::new(&config.plant, config.geometry, config.plant_seed()).unwrap();
+                PlantRig::new(&config.plant, config.geometry, config.plant_stream_seed()).unwrap();
             let plant_rig = idle_then_run(&mut plant, &config, idle, &mut |_| {}).mean_error_cm;
 
             let rig_config = RigConfig {
                 servo: ServoProtocol::Sca,
                 plant: "lab".into(),
-                seed: config.plant_seed(),
+                seed: config.plant_stream_seed(),
                 ..RigConfig::default()
             };
             let mut drivers = SimulatedDriverRig::lockstep(&rig_config).unwrap();

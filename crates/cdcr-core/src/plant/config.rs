@@ -61,8 +61,15 @@ pub struct ServoConfig {
     /// Time constant of the position loop's first-order lag, s; 0 follows the target exactly.
     /// Typical 0.03.
     pub time_constant: f64,
-    /// Rated speed of the motor, rpm on the motor side; `None` is unlimited. Typical 200
-    /// (QDD-NU80-6, full load).
+    /// Rated speed at the output (the spool), rpm; `None` is unlimited (unless
+    /// [`motor_speed`](Self::motor_speed) is given). Typical 200: the QDD-NU80-6's rated
+    /// full-load speed, an output figure (its datasheet: 180–250 rpm nominal, 250–367 rpm
+    /// no-load, at the output; `docs/plant.md`).
+    pub output_speed: Option<f64>,
+    /// Rated speed of the motor, rpm on the motor side (the output speed times the
+    /// reduction); when given it wins over [`output_speed`](Self::output_speed). Kept so that a
+    /// configuration written before `output_speed` existed (`motor_speed: 200`, the `lab`
+    /// preset's reading until December 2026) keeps its meaning. Default `None`.
     pub motor_speed: Option<f64>,
     /// Gear reduction between motor and spool, dimensionless. Typical 6 (6:1).
     pub reduction: f64,
@@ -74,12 +81,22 @@ pub struct ServoConfig {
 }
 
 impl ServoConfig {
-    /// The fastest a spool can move cable, cm/s (`∞` when unlimited): `motor_speed / 60 /
-    /// reduction · 2π · spool_radius`, 3.49 cm/s for the lab servo.
+    /// The output (spool) speed limit, rpm: `motor_speed / reduction` if the motor speed is
+    /// given, else `output_speed`; `None` when unlimited.
+    #[must_use]
+    pub fn output_rpm(&self) -> Option<f64> {
+        match (self.motor_speed, self.output_speed) {
+            (Some(motor), _) => Some(motor / self.reduction),
+            (None, output) => output,
+        }
+    }
+
+    /// The fastest a spool can move cable, cm/s (`∞` when unlimited): `output_rpm / 60 · 2π ·
+    /// spool_radius`, 20.9 cm/s for the lab servo (200 rpm at the output on a 1 cm spool).
     #[must_use]
     pub fn cable_speed_limit(&self) -> f64 {
-        match self.motor_speed {
-            Some(rpm) => rpm / 60.0 / self.reduction * TAU * self.spool_radius,
+        match self.output_rpm() {
+            Some(rpm) => rpm / 60.0 * TAU * self.spool_radius,
             None => f64::INFINITY,
         }
     }
@@ -197,15 +214,29 @@ impl MismatchConfig {
 }
 
 impl ServoConfig {
-    /// The paper's QDD-NU80-6 on a 1 cm spool with a 30 ms position loop.
+    /// The paper's QDD-NU80-6 on a 1 cm spool with a 30 ms position loop: 200 rpm at the
+    /// output (20.9 cm/s of cable).
     #[must_use]
     pub const fn lab() -> Self {
         Self {
             time_constant: 0.03,
-            motor_speed: Some(200.0),
+            output_speed: Some(200.0),
+            motor_speed: None,
             reduction: 6.0,
             spool_radius: 1.0,
             encoder_resolution: TAU * 1.0 / (16_384.0 * 6.0),
+        }
+    }
+
+    /// The `lab` servo of the first presets (until December 2026), which read the paper's
+    /// 200 rpm as the motor's speed: 3.49 cm/s of cable. For links made then
+    /// ([`PlantConfig::preset_of`] generation 1).
+    #[must_use]
+    pub const fn lab_v1() -> Self {
+        Self {
+            output_speed: None,
+            motor_speed: Some(200.0),
+            ..Self::lab()
         }
     }
 
@@ -214,6 +245,7 @@ impl ServoConfig {
     pub const fn exact() -> Self {
         Self {
             time_constant: 0.0,
+            output_speed: None,
             motor_speed: None,
             reduction: 6.0,
             spool_radius: 1.0,
@@ -301,7 +333,8 @@ impl PlantConfig {
     }
 
     /// The lab rig as this project models it: a few % of geometry mismatch, 0.05 cm of cable
-    /// play, 30 ms servo lag under the QDD-NU80-6's speed limit (3.49 cm/s of cable), an
+    /// play, 30 ms servo lag under the QDD-NU80-6's speed limit (200 rpm at the output,
+    /// 20.9 cm/s of cable), an
     /// MTi-630 (0.5° orientation error, accelerometer noise and bias), a slow drift, and the
     /// [`Fusion`] estimator.
     ///
@@ -342,12 +375,32 @@ impl PlantConfig {
     /// A preset by name: `"ideal"`, `"lab"` or `"lab-ekf"`; `None` for another name.
     #[must_use]
     pub fn preset(name: &str) -> Option<Self> {
-        match name {
-            "ideal" => Some(Self::ideal()),
-            "lab" => Some(Self::lab()),
-            "lab-ekf" => Some(Self::lab_ekf()),
-            _ => None,
+        Self::preset_of(name, crate::experiment::CONFIG_VERSION)
+    }
+
+    /// A preset as version `generation` of the configuration defined it
+    /// ([`CONFIG_VERSION`](crate::experiment::CONFIG_VERSION) is the current one):
+    /// generation 1, until December 2026, read the lab servo's 200 rpm as the motor's
+    /// (3.49 cm/s of cable); generation 2 reads it as the output's (20.9 cm/s). `None` for an
+    /// unknown name or generation.
+    #[must_use]
+    pub fn preset_of(name: &str, generation: u32) -> Option<Self> {
+        let mut preset = match name {
+            "ideal" => Self::ideal(),
+            "lab" => Self::lab(),
+            "lab-ekf" => Self::lab_ekf(),
+            _ => return None,
+        };
+        match generation {
+            1 => {
+                if name != "ideal" {
+                    preset.servo = ServoConfig::lab_v1();
+                }
+            }
+            crate::experiment::CONFIG_VERSION => {}
+            _ => return None,
         }
+        Some(preset)
     }
 
     /// Checks every field: finite, not negative where a negative is meaningless, and not
@@ -369,6 +422,9 @@ impl PlantConfig {
         check_range("servo.time_constant", servo.time_constant, 0.0, 10.0)?;
         if let Some(rpm) = servo.motor_speed {
             check_range("servo.motor_speed", rpm, 1e-3, 1e5)?;
+        }
+        if let Some(rpm) = servo.output_speed {
+            check_range("servo.output_speed", rpm, 1e-3, 1e5)?;
         }
         check_range("servo.reduction", servo.reduction, 1e-2, 1e4)?;
         check_range("servo.spool_radius", servo.spool_radius, 1e-2, 100.0)?;
@@ -421,10 +477,35 @@ mod tests {
         }
         assert!(PlantConfig::preset("moon").is_none());
         assert_eq!(PlantConfig::default(), PlantConfig::lab());
-        // 200 rpm / 6 on a 1 cm spool.
+        // 200 rpm at the output on a 1 cm spool.
         let limit = ServoConfig::lab().cable_speed_limit();
-        assert!((limit - 3.490_658_503_988_659).abs() < 1e-12, "{limit}");
+        assert!((limit - 20.943_951_023_931_955).abs() < 1e-12, "{limit}");
+        assert_eq!(ServoConfig::lab().output_rpm(), Some(200.0));
         assert!(ServoConfig::exact().cable_speed_limit().is_infinite());
+        // The first presets' reading: 200 rpm at the motor, 200/6 at the spool.
+        let old = ServoConfig::lab_v1().cable_speed_limit();
+        assert!((old - 3.490_658_503_988_659).abs() < 1e-12, "{old}");
+        // A motor speed, when given, wins over the output speed.
+        let both = ServoConfig {
+            motor_speed: Some(600.0),
+            ..ServoConfig::lab()
+        };
+        assert_eq!(both.output_rpm(), Some(100.0));
+        // Presets by version: 1 is the first reading, 2 the current, others unknown.
+        assert_eq!(
+            PlantConfig::preset_of("lab", 1).unwrap().servo,
+            ServoConfig::lab_v1()
+        );
+        assert_eq!(
+            PlantConfig::preset_of("lab-ekf", 1).unwrap().servo,
+            ServoConfig::lab_v1()
+        );
+        assert_eq!(
+            PlantConfig::preset_of("ideal", 1),
+            Some(PlantConfig::ideal())
+        );
+        assert_eq!(PlantConfig::preset_of("lab", 2), Some(PlantConfig::lab()));
+        assert_eq!(PlantConfig::preset_of("lab", 3), None);
     }
 
     #[test]

@@ -742,6 +742,7 @@ mod tests {
         let lag_only = ideal_with(|c| {
             c.servo = ServoConfig {
                 motor_speed: None,
+                output_speed: None,
                 ..ServoConfig::lab()
             };
         });

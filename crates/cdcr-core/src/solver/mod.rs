@@ -24,7 +24,7 @@ use crate::cost::QpProblem;
 use crate::error::CoreError;
 
 pub use pso::{PsoSettings, PsoSolver};
-pub use qp::{QpSettings, QpSolver};
+pub use qp::{QpFallback, QpSettings, QpSolver};
 pub use qpso::{QpsoSettings, QpsoSolver};
 pub use swarm::{SwarmObserver, SwarmSettings, SwarmTrace};
 
@@ -41,6 +41,9 @@ pub struct Solution {
     pub iterations: u32,
     /// Objective evaluations (swarms) or linear-system solves (QP), for budgets and reports.
     pub evaluations: u32,
+    /// Whether the exact solver failed to reach an optimum and these increments are its
+    /// documented fallback ([`qp::QpFallback`]); always `false` for the swarms.
+    pub fallback: bool,
 }
 
 /// A solver of the step's quadratic program.

@@ -20,6 +20,33 @@ use crate::error::CoreError;
 
 use super::{Solution, Solver};
 
+/// What the exact solver returns when Clarabel stops short of an optimum (for example
+/// `InsufficientProgress` with near-hard state bounds, `ρ = 1e9`): the run goes on, and the step
+/// is counted as a fallback in the solution, the log and the metrics.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QpFallback {
+    /// The better of the point Clarabel stopped at (its iterate, snapped into the box) and
+    /// holding the last control (`ΔW = 0` snapped into the box): the one that violates the
+    /// hard rows less (by more than `1e-6`), else the one of lower cost. The default.
+    #[default]
+    BestPoint,
+    /// Hold the last control: `ΔW = 0`, snapped into the box (the nearest increment the box
+    /// allows, if the last control is now out of bounds).
+    Hold,
+}
+
+impl QpFallback {
+    /// Its name in configurations: `best_point` or `hold`.
+    #[must_use]
+    pub const fn name(self) -> &'static str {
+        match self {
+            QpFallback::BestPoint => "best_point",
+            QpFallback::Hold => "hold",
+        }
+    }
+}
+
 /// Settings of [`QpSolver`].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -32,6 +59,8 @@ pub struct QpSettings {
     /// refinement roughly doubles the cost of an iteration for a change in the optimum far below
     /// the tolerance, so it is off by default.
     pub iterative_refinement: bool,
+    /// What a failed solve returns (the run never aborts on one).
+    pub fallback: QpFallback,
 }
 
 impl Default for QpSettings {
@@ -40,6 +69,7 @@ impl Default for QpSettings {
             tolerance: 1e-8,
             max_iterations: 100,
             iterative_refinement: false,
+            fallback: QpFallback::BestPoint,
         }
     }
 }
@@ -336,27 +366,142 @@ impl Solver for QpSolver {
         let solver = self.solver_for_current_form()?;
         solver.solve();
         let result = &solver.solution;
-        if !matches!(
+        let n = problem.dim;
+        let solved = matches!(
             result.status,
             SolverStatus::Solved | SolverStatus::AlmostSolved
-        ) {
-            return Err(CoreError::QpNotSolved {
-                status: format!("{:?}", result.status),
-                iterations: result.iterations,
-            });
-        }
-        let n = problem.dim;
+        );
         // Interior points sit a hair inside the box; snap onto it.
-        let increments: Vec<f64> = (0..n)
-            .map(|i| result.x[i].clamp(problem.lower[i], problem.upper[i]))
-            .collect();
+        let reached: Option<Vec<f64>> = result
+            .x
+            .get(..n)
+            .filter(|x| x.iter().all(|v| v.is_finite()))
+            .map(|x| {
+                x.iter()
+                    .enumerate()
+                    .map(|(i, v)| v.clamp(problem.lower[i], problem.upper[i]))
+                    .collect()
+            });
+        let iterations = result.iterations;
+        let (increments, fallback) = match reached {
+            Some(x) if solved => (x, false),
+            reached => (
+                fallback_point(problem, reached, self.settings.fallback),
+                true,
+            ),
+        };
         let slack = problem.minimal_slack(&increments);
         Ok(Solution {
             cost: problem.cost(&increments),
             increments,
             slack,
-            iterations: result.iterations,
-            evaluations: result.iterations,
+            iterations,
+            evaluations: iterations,
+            fallback,
         })
+    }
+}
+
+/// The increments of a failed solve under `policy` ([`QpFallback`]), `reached` the finite
+/// point Clarabel stopped at, if any.
+fn fallback_point(problem: &QpProblem, reached: Option<Vec<f64>>, policy: QpFallback) -> Vec<f64> {
+    let hold: Vec<f64> = (0..problem.dim)
+        .map(|i| 0.0_f64.clamp(problem.lower[i], problem.upper[i]))
+        .collect();
+    match (policy, reached) {
+        (QpFallback::BestPoint, Some(reached)) => {
+            let (vr, vh) = (
+                problem.hard.max_violation(&reached),
+                problem.hard.max_violation(&hold),
+            );
+            let better = if (vr - vh).abs() > 1e-6 {
+                vr < vh
+            } else {
+                problem.cost(&reached) <= problem.cost(&hold)
+            };
+            if better { reached } else { hold }
+        }
+        _ => hold,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[cfg(target_family = "wasm")]
+    use wasm_bindgen_test::wasm_bindgen_test as test;
+
+    use super::*;
+    use crate::cost::LinearRows;
+
+    /// `xᵀHx + Lᵀx` with `H = 2·I`, `L = (−2, 1)`: unconstrained optimum `(0.5, −0.25)`, inside
+    /// the box; the hard row `x₀ ≤ 0.25` moves it to `(0.25, −0.25)`.
+    fn problem() -> QpProblem {
+        let mut problem = QpProblem {
+            dim: 2,
+            hessian: vec![2.0, 0.0, 0.0, 2.0],
+            linear: vec![-2.0, 1.0],
+            slack_weight: 10.0,
+            lower: vec![-1.0, -1.0],
+            upper: vec![1.0, 1.0],
+            ..QpProblem::default()
+        };
+        problem.hard = LinearRows {
+            coefficients: vec![1.0, 0.0],
+            lower: vec![f64::NEG_INFINITY],
+            upper: vec![0.25],
+        };
+        problem
+    }
+
+    fn settings(max_iterations: u32, fallback: QpFallback) -> QpSettings {
+        QpSettings {
+            max_iterations,
+            fallback,
+            ..QpSettings::default()
+        }
+    }
+
+    #[test]
+    fn a_solved_problem_is_no_fallback() {
+        let s = QpSolver::new(QpSettings::default())
+            .solve(&problem(), None)
+            .unwrap();
+        assert!(!s.fallback);
+        assert!((s.increments[0] - 0.25).abs() < 1e-6, "{s:?}");
+        assert!((s.increments[1] + 0.25).abs() < 1e-6, "{s:?}");
+    }
+
+    #[test]
+    fn a_solve_cut_short_falls_back_instead_of_failing() {
+        // One interior-point iteration cannot converge: Clarabel stops at MaxIterations.
+        let hold = QpSolver::new(settings(1, QpFallback::Hold))
+            .solve(&problem(), None)
+            .unwrap();
+        assert!(hold.fallback);
+        assert_eq!(hold.increments, vec![0.0, 0.0], "hold the last control");
+        let best = QpSolver::new(settings(1, QpFallback::BestPoint))
+            .solve(&problem(), None)
+            .unwrap();
+        assert!(best.fallback);
+        // The better of Clarabel's point and holding: both meet the hard row, so the cheaper.
+        assert!(best.cost <= hold.cost + 1e-12, "{best:?} vs {hold:?}");
+        assert!(problem().hard.max_violation(&best.increments) <= 1e-6);
+        for (i, v) in best.increments.iter().enumerate() {
+            assert!(
+                (-1.0..=1.0).contains(v),
+                "increment {i} = {v} outside the box"
+            );
+        }
+    }
+
+    #[test]
+    fn holding_snaps_into_a_box_that_excludes_zero() {
+        let mut p = problem();
+        p.lower = vec![0.2, -1.0];
+        let hold = fallback_point(&p, None, QpFallback::Hold);
+        assert_eq!(hold, vec![0.2, 0.0]);
+        // Holding violates the hard row less than a point far outside it.
+        let best = fallback_point(&p, Some(vec![0.9, 0.0]), QpFallback::BestPoint);
+        assert_eq!(best, hold);
     }
 }

@@ -619,6 +619,7 @@ impl SwarmResult {
             slack,
             iterations: u32::try_from(self.iterations).unwrap_or(u32::MAX),
             evaluations: u32::try_from(self.evaluations).unwrap_or(u32::MAX),
+            fallback: false,
         }
     }
 }

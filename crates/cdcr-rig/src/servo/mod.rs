@@ -541,9 +541,18 @@ mod tests {
         for cable in [-2.0, 0.0, 0.7, 5.0] {
             assert!((s.cable(s.turns(cable)) - cable).abs() < 1e-12);
         }
-        // 200 rpm at the motor through 6:1 onto a 1 cm spool: the plant's 3.49 cm/s.
+        // 200 rpm at the output is 1200 rpm at the motor through 6:1; onto a 1 cm spool that
+        // is the `lab` plant's 20.94 cm/s (`PlantConfig::lab().servo.cable_speed_limit()`).
         let d = Spool::default();
-        assert!((d.cable_speed(200.0 / 60.0) - 3.4907).abs() < 1e-4);
+        assert!((d.cable_speed(1200.0 / 60.0) - 20.944).abs() < 1e-3);
+        assert!(
+            (d.cable_speed(1200.0 / 60.0)
+                - cdcr_core::plant::PlantConfig::lab()
+                    .servo
+                    .cable_speed_limit())
+            .abs()
+                < 1e-9
+        );
         assert!((s.cable_speed(s.motor_speed(2.5)) - 2.5).abs() < 1e-12);
         assert!(Spool { radius: 0.0, ..d }.validate().is_err());
         assert!(
