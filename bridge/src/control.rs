@@ -645,6 +645,52 @@ struct ControlLoop {
     finished: bool,
     /// Set by the shutdown command: the loop ends at its next chance.
     quit: bool,
+    /// E-stops pressed while the e-stop was already latched, not yet written to the run log.
+    repeated_estops: RepeatedEstops,
+}
+
+/// E-stops pressed while already latched: each still re-sends the stops, but the run log gets
+/// one row for all of them (who, first and last time, how many) when the latch is reset or the
+/// bridge stops, instead of a row each (a flood of 5,000 e-stops is one row, not 5,000).
+#[derive(Debug, Default)]
+struct RepeatedEstops {
+    count: u64,
+    first: f64,
+    last: f64,
+    clients: Vec<ClientId>,
+}
+
+impl RepeatedEstops {
+    /// At most this many distinct clients are named (the count counts them all).
+    const NAMED: usize = 16;
+
+    fn record(&mut self, by: Option<ClientId>) {
+        let now = crate::runlog::unix_now();
+        if self.count == 0 {
+            self.first = now;
+        }
+        self.count += 1;
+        self.last = now;
+        if let Some(client) = by
+            && !self.clients.contains(&client)
+            && self.clients.len() < Self::NAMED
+        {
+            self.clients.push(client);
+        }
+    }
+
+    /// The run-log row for the e-stops recorded so far, if any, and a fresh start.
+    fn take(&mut self) -> Option<String> {
+        if self.count == 0 {
+            return None;
+        }
+        let row = format!(
+            "{} more e-stop(s) while latched, by clients {:?}, from {:.3} to {:.3} (unix s)",
+            self.count, self.clients, self.first, self.last
+        );
+        *self = Self::default();
+        Some(row)
+    }
 }
 
 impl Drop for ControlLoop {
@@ -735,6 +781,7 @@ pub fn spawn(
                 notes: Vec::new(),
                 finished: false,
                 quit: false,
+                repeated_estops: RepeatedEstops::default(),
             }
             .run();
         })?;
@@ -1025,7 +1072,15 @@ impl ControlLoop {
                 Ok(ControlReply::Done)
             }
             ControlCommand::EStop { by } => {
-                self.latch_estop(by, received, "e-stop command");
+                if self.shared.estop_latched.load(Ordering::Acquire) {
+                    // Already latched: stop again (harmless, and the robot may have been
+                    // moved by hand), count it, write one row for all of them later.
+                    let _ = self.rig.estop();
+                    self.repeated_estops.record(by);
+                    self.take_rig_events();
+                } else {
+                    self.latch_estop(by, received, "e-stop command");
+                }
                 Ok(ControlReply::Done)
             }
             ControlCommand::ResetEStop { by } => {
@@ -1038,6 +1093,9 @@ impl ControlLoop {
                 self.shared.estop_latched.store(false, Ordering::Release);
                 self.shared.set_estop_reason(None);
                 self.fault = None;
+                if let Some(row) = self.repeated_estops.take() {
+                    self.runlog.event("estop_repeated", row);
+                }
                 self.runlog
                     .event("estop_reset", format!("by client {by:?}"));
                 self.emit(Event::EstopReset { by });
@@ -1633,6 +1691,9 @@ impl ControlLoop {
             return;
         }
         self.finished = true;
+        if let Some(row) = self.repeated_estops.take() {
+            self.runlog.event("estop_repeated", row);
+        }
         self.refuse_pending(ControlError::ShuttingDown);
         let held = self.rig.stop();
         self.end_run("aborted");

@@ -16,6 +16,9 @@ pub struct Token(String);
 /// Shortest token accepted from a file or the environment, characters.
 pub const MIN_TOKEN_LEN: usize = 8;
 
+/// Entropy a token needs (by [`Token::entropy_bits`]) for a network bind: a generated token's.
+pub const STRONG_TOKEN_BITS: f64 = 128.0;
+
 /// Why a token was not accepted.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
@@ -48,6 +51,37 @@ impl Token {
             });
         }
         Ok(Self(secret.to_owned()))
+    }
+
+    /// An upper estimate of the secret's entropy, bits: its length times `log₂` of the
+    /// alphabet its characters are drawn from (hex digits 16; else the classes used: lower
+    /// case 26, upper case 26, digits 10, anything else 33). A guess can only do better than
+    /// this, so a secret under [`STRONG_TOKEN_BITS`] is weak whatever it looks like.
+    #[must_use]
+    pub fn entropy_bits(&self) -> f64 {
+        let s = &self.0;
+        let hex = s.chars().all(|c| c.is_ascii_hexdigit());
+        let alphabet = if hex {
+            16.0
+        } else {
+            let mut n = 0.0;
+            if s.chars().any(|c| c.is_ascii_lowercase()) {
+                n += 26.0;
+            }
+            if s.chars().any(|c| c.is_ascii_uppercase()) {
+                n += 26.0;
+            }
+            if s.chars().any(|c| c.is_ascii_digit()) {
+                n += 10.0;
+            }
+            if s.chars().any(|c| !c.is_ascii_alphanumeric()) {
+                n += 33.0;
+            }
+            f64::max(n, 2.0)
+        };
+        #[allow(clippy::cast_precision_loss)]
+        let len = s.chars().count() as f64;
+        len * alphabet.log2()
     }
 
     /// A fresh random token: 128 bits from the operating system, as 32 hex digits.
@@ -182,6 +216,16 @@ impl Lease {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn entropy_estimates_rank_tokens() {
+        let generated = Token::generate().unwrap();
+        assert!((generated.entropy_bits() - 128.0).abs() < 1e-9);
+        assert!(Token::new("password").unwrap().entropy_bits() < 40.0);
+        assert!(Token::new("test-operator-token").unwrap().entropy_bits() < STRONG_TOKEN_BITS);
+        let long = Token::new("Correct-Horse-Battery-Staple-7-Ladders").unwrap();
+        assert!(long.entropy_bits() > STRONG_TOKEN_BITS);
+    }
 
     #[test]
     fn only_the_token_gets_the_lease_and_takes_it_over() {

@@ -13,8 +13,10 @@
 //! Units as in the core: cm, rad, s; telemetry timing in µs, wall-clock times in Unix s (ms
 //! where the field says so).
 
+pub mod access;
 pub mod control;
 pub mod lease;
+pub mod listen;
 pub mod protocol;
 pub mod rig_select;
 pub mod runlog;

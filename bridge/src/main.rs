@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
-use cdcr_bridge::lease::Token;
+use cdcr_bridge::lease::{STRONG_TOKEN_BITS, Token};
 use cdcr_bridge::rig_select::{RigOptions, open_rig};
 use cdcr_bridge::{Bridge, BridgeConfig};
 use clap::Parser;
@@ -57,6 +57,36 @@ struct Args {
     /// Kernel send buffer per connection, bytes (default: the system's).
     #[arg(long)]
     tcp_send_buffer: Option<usize>,
+    /// Another origin whose pages may open the WebSocket (e.g. https://lab.example.org);
+    /// the bridge's own page always may. Repeatable.
+    #[arg(long = "allow-origin", value_name = "ORIGIN")]
+    allow_origins: Vec<String>,
+    /// A host name the bridge answers to besides IP addresses and localhost (for a 0.0.0.0
+    /// bind reached by name, e.g. lab-pc.local). Repeatable.
+    #[arg(long = "allow-host", value_name = "NAME")]
+    allow_hosts: Vec<String>,
+    /// After 5 wrong tokens from an address, refuse its token attempts this long, s.
+    #[arg(long, default_value_t = 60)]
+    token_lockout_s: u64,
+    /// Connections at once, in all (default: 512, or fewer under a low open-file limit).
+    #[arg(long)]
+    max_connections: Option<usize>,
+    /// Connections at once from one address.
+    #[arg(long, default_value_t = 64)]
+    max_per_peer: usize,
+    /// Longest wait for a request's headers (and for a TLS handshake), ms.
+    #[arg(long, default_value_t = 5000)]
+    header_timeout_ms: u64,
+    /// PEM certificate chain: serve https:// and wss:// (with --tls-key).
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// The class code viewers need on a non-loopback bind (shared as ?code= in the link);
+    /// default: a generated one, printed. Ignored on a loopback bind.
+    #[arg(long)]
+    viewer_token: Option<String>,
 }
 
 fn token(args: &Args) -> Result<(Token, &'static str), String> {
@@ -80,6 +110,20 @@ fn token(args: &Args) -> Result<(Token, &'static str), String> {
 #[allow(clippy::print_stdout, clippy::print_stderr)]
 async fn serve(args: Args) -> Result<(), String> {
     let (token, source) = token(&args)?;
+    let network = !args.bind.ip().is_loopback();
+    if source != "generated" && token.entropy_bits() < STRONG_TOKEN_BITS {
+        let message = format!(
+            "the operator token ({source}) has about {:.0} bits of entropy, under the {STRONG_TOKEN_BITS:.0} of a generated one",
+            token.entropy_bits()
+        );
+        if network {
+            return Err(format!(
+                "{message}: refused on a network bind ({}); use a longer random token, e.g. `openssl rand -hex 16`",
+                args.bind
+            ));
+        }
+        tracing::warn!("{message}: acceptable on loopback only");
+    }
     let rig_config = match &args.rig_config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
@@ -111,10 +155,29 @@ async fn serve(args: Args) -> Result<(), String> {
     config.control.idle_period = args.idle_period_ms / 1e3;
     config.control.realtime_priority = args.realtime_priority;
     config.tcp_send_buffer = args.tcp_send_buffer;
-    if !args.bind.ip().is_loopback() {
+    config.allow_origins = args.allow_origins.clone();
+    config.allow_hosts = args.allow_hosts.clone();
+    config.token_lockout = Duration::from_secs(args.token_lockout_s);
+    if let Some(n) = args.max_connections {
+        config.limits.max_connections = n.max(2);
+    }
+    config.limits.max_per_peer = args.max_per_peer.max(1);
+    config.limits.header_timeout = Duration::from_millis(args.header_timeout_ms.max(100));
+    config.limits.handshake_timeout = config.limits.header_timeout;
+    config.tls = args.tls_cert.clone().zip(args.tls_key.clone());
+    let viewer_code = if network {
+        Some(match &args.viewer_token {
+            Some(code) => Token::new(code).map_err(|e| format!("--viewer-token: {e}"))?,
+            None => Token::generate().map_err(|e| e.to_string())?,
+        })
+    } else {
+        None
+    };
+    config.viewer_code = viewer_code.clone();
+    if network && config.tls.is_none() {
         tracing::warn!(
-            "listening on {}: anyone on that network can watch, and anyone with the token can \
-             drive the robot; the connection is not encrypted",
+            "listening on {} without TLS: the token and the class code cross the network in \
+             clear; give --tls-cert and --tls-key",
             args.bind
         );
     }
@@ -122,16 +185,34 @@ async fn serve(args: Args) -> Result<(), String> {
         .await
         .map_err(|e| e.to_string())?;
     let addr = bridge.local_addr();
+    let scheme = if args.tls_cert.is_some() {
+        "https"
+    } else {
+        "http"
+    };
     println!(
-        "cdcr-bridge: rig {} on http://{addr}/ , run log {}",
+        "cdcr-bridge: rig {} on {scheme}://{addr}/ , run log {}",
         args.rig,
         args.db.display()
     );
     if source == "generated" {
         println!("operator token (generated): {}", token.secret());
-        println!("operator URL: http://{addr}/?token={}", token.secret());
+        match &viewer_code {
+            Some(code) => println!(
+                "operator URL: {scheme}://{addr}/?code={}&token={}",
+                code.secret(),
+                token.secret()
+            ),
+            None => println!("operator URL: {scheme}://{addr}/?token={}", token.secret()),
+        }
     } else {
         println!("operator token {source}");
+    }
+    if let Some(code) = &viewer_code {
+        println!(
+            "class link (watch and e-stop): {scheme}://{addr}/?code={}",
+            code.secret()
+        );
     }
     let signal = stop_signal().await;
     println!("cdcr-bridge: {signal}: stopping the rig and closing the run log");

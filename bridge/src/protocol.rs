@@ -295,6 +295,9 @@ pub enum ErrorCode {
     NotOperator,
     /// No operator token, or the wrong one.
     BadToken,
+    /// Too many wrong tokens from this address: token attempts are refused for a while (the
+    /// right token too); watching and the e-stop are not affected.
+    TokenLocked,
     /// The e-stop is latched: reset it first.
     EstopLatched,
     /// A target or a configuration outside the rig's limits.

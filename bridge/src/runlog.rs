@@ -172,6 +172,8 @@ pub enum LogEntry {
         /// Mean tracking error, cm.
         mean_error_cm: f64,
     },
+    /// Who did what to the rig: a lease change, a command that moved the rig or was refused.
+    Audit(AuditRow),
     /// Something happened (e-stop, fault, lease change, stop).
     Event {
         /// The run it happened in.
@@ -183,6 +185,25 @@ pub enum LogEntry {
         /// Detail.
         detail: String,
     },
+}
+
+/// One row of the audit trail (`GET /audit`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AuditRow {
+    /// Unix s.
+    pub at: f64,
+    /// The client (`None` for the bridge itself, e.g. a heartbeat timeout).
+    pub client: Option<u64>,
+    /// The client's address and port.
+    pub peer: String,
+    /// `acquire_lease`, `release_lease`, `start_experiment`, `jog`, `stop`, `estop`,
+    /// `reset_estop`, `lease_lost`, …
+    pub action: String,
+    /// `ok`, or the refusal's error code (`bad_token`, `not_operator`, `token_locked`, …).
+    pub outcome: String,
+    /// What else matters: the task and controller of an experiment, a jog's target, the
+    /// refusal's reason. Never a token.
+    pub detail: String,
 }
 
 /// Unix time now, s.
@@ -228,6 +249,11 @@ impl RunLogWriter {
                 self.lost.fetch_add(1, Ordering::Relaxed);
             }
         }
+    }
+
+    /// Records a row of the audit trail.
+    pub fn audit(&self, row: AuditRow) {
+        self.send(LogEntry::Audit(row));
     }
 
     /// Records an event in the current run.
@@ -290,6 +316,15 @@ CREATE TABLE IF NOT EXISTS events(
     run INTEGER,
     at REAL NOT NULL,
     kind TEXT NOT NULL,
+    detail TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS audit(
+    id INTEGER PRIMARY KEY,
+    at REAL NOT NULL,
+    client INTEGER,
+    peer TEXT NOT NULL,
+    action TEXT NOT NULL,
+    outcome TEXT NOT NULL,
     detail TEXT NOT NULL
 );
 ";
@@ -543,6 +578,20 @@ fn write_entry(conn: &Connection, insert_sample: &str, entry: &LogEntry) -> rusq
             )?
             .execute(params![id, ended_at, status, mean_error_cm])?;
         }
+        LogEntry::Audit(row) => {
+            conn.prepare_cached(
+                "INSERT INTO audit(at, client, peer, action, outcome, detail)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+            )?
+            .execute(params![
+                row.at,
+                row.client.and_then(|c| i64::try_from(c).ok()),
+                row.peer,
+                row.action,
+                row.outcome,
+                row.detail
+            ])?;
+        }
         LogEntry::Event {
             run,
             at,
@@ -605,6 +654,36 @@ pub struct RunDetail {
     pub summary: RunSummary,
     /// The configuration, as the bridge accepted it.
     pub config: serde_json::Value,
+}
+
+/// The newest `limit` rows of the audit trail, newest first.
+///
+/// # Errors
+/// [`RunLogError::Sqlite`].
+pub fn audit(path: &Path, limit: usize) -> Result<Vec<AuditRow>, RunLogError> {
+    let err = sqlite(path);
+    let conn = open_reader(path)?;
+    let mut statement = conn
+        .prepare(
+            "SELECT at, client, peer, action, outcome, detail FROM audit
+             ORDER BY id DESC LIMIT ?1",
+        )
+        .map_err(&err)?;
+    let rows = statement
+        .query_map([i64::try_from(limit).unwrap_or(i64::MAX)], |r| {
+            Ok(AuditRow {
+                at: r.get(0)?,
+                client: r
+                    .get::<_, Option<i64>>(1)?
+                    .and_then(|c| u64::try_from(c).ok()),
+                peer: r.get(2)?,
+                action: r.get(3)?,
+                outcome: r.get(4)?,
+                detail: r.get(5)?,
+            })
+        })
+        .map_err(&err)?;
+    rows.collect::<Result<_, _>>().map_err(&err)
 }
 
 /// Every run, newest first.

@@ -15,13 +15,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use axum::Router;
 use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
-use axum::extract::{Path, Query, State};
-use axum::http::{StatusCode, header};
+use axum::extract::{ConnectInfo, Extension, Path, Query, Request, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
-use axum::serve::ListenerExt;
+use axum::{Router, middleware};
 use cdcr_core::experiment::{ControllerSpec, ExperimentConfig};
 use cdcr_rig::rig::Rig;
 use futures_util::{SinkExt, StreamExt};
@@ -29,16 +29,18 @@ use serde::Deserialize;
 use tokio::sync::{Notify, broadcast, mpsc, oneshot, watch};
 use tokio::task::JoinHandle;
 
+use crate::access::{AccessPolicy, LogOnce, Throttle};
 use crate::control::{
     self, ControlCommand, ControlConfig, ControlError, ControlReply, ControlRequest, ControlShared,
     Input,
 };
-use crate::lease::{Acquired, ClientId, Lease, Token};
+use crate::lease::{Acquired, ClientId, Lease, LeaseError, Token};
+use crate::listen::{self, Conn, Limits, ListenStats};
 use crate::protocol::{
     ClientMessage, Command, ErrorCode, Event, Hello, MAX_FRAME_BYTES, MAX_MESSAGE_BYTES,
     PROTOCOL_VERSION, RigInfo, Role, ServerMessage, Telemetry,
 };
-use crate::runlog::{self, RunLog, RunLogError, RunLogWriter, unix_now};
+use crate::runlog::{self, AuditRow, RunLog, RunLogError, RunLogWriter, unix_now};
 use crate::safety::{DEFAULT_HEARTBEAT_TIMEOUT_MS, SafetyPolicy};
 
 /// Everything the bridge is started with.
@@ -66,6 +68,21 @@ pub struct BridgeConfig {
     pub tcp_send_buffer: Option<usize>,
     /// The control loop's settings.
     pub control: ControlConfig,
+    /// Origins a WebSocket upgrade may come from besides the bridge's own page
+    /// (`--allow-origin`, e.g. `https://lab.example.org`).
+    pub allow_origins: Vec<String>,
+    /// Host names the bridge answers to besides IP literals and `localhost` (`--allow-host`).
+    pub allow_hosts: Vec<String>,
+    /// How long token attempts from an address are refused after
+    /// [`Throttle::MAX_FAILURES`] wrong tokens.
+    pub token_lockout: Duration,
+    /// Connection caps and timeouts.
+    pub limits: Limits,
+    /// A PEM certificate chain and its private key: serve `https://` and `wss://`.
+    pub tls: Option<(PathBuf, PathBuf)>,
+    /// The class code viewers need to watch and e-stop when the bind address is not loopback
+    /// (ignored on a loopback bind).
+    pub viewer_code: Option<Token>,
 }
 
 impl BridgeConfig {
@@ -84,6 +101,12 @@ impl BridgeConfig {
             client_queue: 256,
             tcp_send_buffer: None,
             control: ControlConfig::default(),
+            allow_origins: Vec::new(),
+            allow_hosts: Vec::new(),
+            token_lockout: Duration::from_secs(60),
+            limits: Limits::default(),
+            tls: None,
+            viewer_code: None,
         }
     }
 }
@@ -117,11 +140,16 @@ pub struct BridgeStats {
     pub telemetry_dropped: u64,
     /// Clients disconnected because their reply queue was full.
     pub kicked: u64,
+    /// Connections closed to make room for new ones (a cap was reached).
+    pub evicted: u64,
+    /// New connections refused (every slot held by an established WebSocket).
+    pub refused: u64,
 }
 
 struct ClientEntry {
     queue: mpsc::Sender<Utf8Bytes>,
     kick: Arc<Notify>,
+    peer: SocketAddr,
 }
 
 struct HubState {
@@ -145,6 +173,50 @@ struct Hub {
     telemetry_dropped: AtomicU64,
     kicked: AtomicU64,
     shutdown: watch::Receiver<bool>,
+    access: AccessPolicy,
+    /// The class code, when the bind needs one.
+    viewer_code: Option<Token>,
+    operator_token: Token,
+    throttle: Throttle,
+    log_once: LogOnce,
+    listen: Arc<ListenStats>,
+}
+
+/// Refused commands audited per connection and second at most; the rest are counted and the
+/// count written with the next audited refusal (a flood is a few rows, not one each).
+const AUDIT_REFUSALS_PER_S: u32 = 10;
+
+/// A connection's budget of audited refusals.
+#[derive(Debug)]
+struct AuditGate {
+    window: Instant,
+    in_window: u32,
+    suppressed: u64,
+}
+
+impl AuditGate {
+    fn new() -> Self {
+        Self {
+            window: Instant::now(),
+            in_window: 0,
+            suppressed: 0,
+        }
+    }
+
+    /// Whether to write this refusal, and how many were left out before it.
+    fn admit(&mut self) -> Option<u64> {
+        let now = Instant::now();
+        if now.duration_since(self.window) >= Duration::from_secs(1) {
+            self.window = now;
+            self.in_window = 0;
+        }
+        if self.in_window >= AUDIT_REFUSALS_PER_S {
+            self.suppressed += 1;
+            return None;
+        }
+        self.in_window += 1;
+        Some(std::mem::take(&mut self.suppressed))
+    }
 }
 
 type Refusal = (ErrorCode, String);
@@ -276,6 +348,63 @@ impl Hub {
         }));
     }
 
+    /// Writes a row of the audit trail.
+    fn audit(
+        &self,
+        client: Option<ClientId>,
+        peer: SocketAddr,
+        action: &str,
+        outcome: &str,
+        detail: String,
+    ) {
+        self.runlog.audit(AuditRow {
+            at: unix_now(),
+            client,
+            peer: peer.to_string(),
+            action: action.to_owned(),
+            outcome: outcome.to_owned(),
+            detail,
+        });
+    }
+
+    /// Audits a command's outcome: every command that moves the rig or changes the lease,
+    /// and every refusal (at most [`AUDIT_REFUSALS_PER_S`] a second per connection).
+    fn audit_outcome(
+        &self,
+        client: ClientId,
+        peer: SocketAddr,
+        action: &str,
+        detail: &str,
+        outcome: Result<(), &Refusal>,
+        gate: &Mutex<AuditGate>,
+    ) {
+        match outcome {
+            Ok(()) => self.audit(Some(client), peer, action, "ok", detail.to_owned()),
+            Err((code, reason)) => {
+                let admitted = gate
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .admit();
+                if let Some(suppressed) = admitted {
+                    let code = serde_json::to_value(code)
+                        .ok()
+                        .and_then(|v| v.as_str().map(str::to_owned))
+                        .unwrap_or_default();
+                    let mut text = format!(
+                        "{detail}{}{reason}",
+                        if detail.is_empty() { "" } else { ": " }
+                    );
+                    if suppressed > 0 {
+                        text.push_str(&format!(
+                            " ({suppressed} more refusals not written before this one)"
+                        ));
+                    }
+                    self.audit(Some(client), peer, action, &code, text);
+                }
+            }
+        }
+    }
+
     fn lease_event(&self, operator: Option<ClientId>, reason: &str) {
         self.runlog
             .event("lease", format!("operator {operator:?}: {reason}"));
@@ -313,9 +442,11 @@ impl Hub {
     async fn on_text(
         self: &Arc<Self>,
         client: ClientId,
+        peer: SocketAddr,
         text: &str,
         url_token: Option<&str>,
         rate: &AtomicU64,
+        gate: &Arc<Mutex<AuditGate>>,
     ) {
         let message = match ClientMessage::parse(text) {
             Err(rejected) => {
@@ -333,6 +464,19 @@ impl Hub {
         };
         let name = message.command.name();
         let id = message.id;
+        let audited = matches!(
+            name,
+            "acquire_lease"
+                | "release_lease"
+                | "start_experiment"
+                | "jog"
+                | "stop"
+                | "estop"
+                | "reset_estop"
+        );
+        let detail = command_detail(&message.command);
+        // An e-stop while latched is counted by the loop, not audited one by one.
+        let repeated_estop = name == "estop" && self.shared.estop_latched.load(Ordering::Acquire);
         let reply = move |outcome: Result<Option<i64>, Refusal>| match outcome {
             Ok(run) => ServerMessage::Ack {
                 id,
@@ -341,15 +485,37 @@ impl Hub {
             },
             Err((code, reason)) => ServerMessage::Error { id, code, reason },
         };
-        match self.execute(client, message.command, url_token, rate) {
-            Outcome::Now(outcome) => self.send_to(client, &reply(outcome)),
+        let audit =
+            move |hub: &Hub, outcome: &Result<Option<i64>, Refusal>, gate: &Mutex<AuditGate>| {
+                if audited && !(repeated_estop && outcome.is_ok()) {
+                    let detail = match outcome {
+                        Ok(Some(run)) => format!("{detail} run {run}"),
+                        _ => detail.clone(),
+                    };
+                    hub.audit_outcome(
+                        client,
+                        peer,
+                        name,
+                        &detail,
+                        outcome.as_ref().map(|_| ()),
+                        gate,
+                    );
+                }
+            };
+        match self.execute(client, peer, message.command, url_token, rate) {
+            Outcome::Now(outcome) => {
+                audit(self, &outcome, gate);
+                self.send_to(client, &reply(outcome));
+            }
             Outcome::Later(pending) => {
                 let hub = Arc::clone(self);
+                let gate = Arc::clone(gate);
                 tokio::spawn(async move {
                     let outcome = answer(pending).await.map(|r| match r {
                         ControlReply::RunStarted(id) => Some(id),
                         ControlReply::Done => None,
                     });
+                    audit(&hub, &outcome, &gate);
                     hub.send_to(client, &reply(outcome));
                 });
             }
@@ -359,6 +525,7 @@ impl Hub {
     fn execute(
         &self,
         client: ClientId,
+        peer: SocketAddr,
         command: Command,
         url_token: Option<&str>,
         rate: &AtomicU64,
@@ -385,6 +552,17 @@ impl Hub {
         match command {
             Command::AcquireLease { token } => {
                 let presented = token.as_deref().or(url_token);
+                let now = Instant::now();
+                if let Err(locked) = self.throttle.check(peer.ip(), now) {
+                    return Outcome::Now(Err((
+                        ErrorCode::TokenLocked,
+                        format!(
+                            "too many wrong tokens from {}: token attempts are refused for {} s more (watching and e-stop still work)",
+                            peer.ip(),
+                            locked.remaining.as_secs().max(1)
+                        ),
+                    )));
+                }
                 let outcome = {
                     let mut state = self.state();
                     let outcome = state.lease.acquire(client, presented);
@@ -399,8 +577,23 @@ impl Hub {
                         self.stop_now("taken_over");
                         self.lease_event(Some(client), "taken_over");
                     }
-                    Err(e) => return Outcome::Now(Err((ErrorCode::BadToken, e.to_string()))),
+                    Err(e) => {
+                        if e == LeaseError::WrongToken {
+                            // Logged without the guess.
+                            match self.throttle.failed(peer.ip(), now) {
+                                Some(locked) => tracing::warn!(
+                                    "{} wrong operator tokens from {}: its token attempts are refused for {} s",
+                                    Throttle::MAX_FAILURES,
+                                    peer.ip(),
+                                    locked.remaining.as_secs()
+                                ),
+                                None => tracing::info!("a wrong operator token from {peer}"),
+                            }
+                        }
+                        return Outcome::Now(Err((ErrorCode::BadToken, e.to_string())));
+                    }
                 }
+                self.throttle.succeeded(peer.ip());
                 Outcome::Now(Ok(None))
             }
             Command::ReleaseLease => {
@@ -460,18 +653,27 @@ impl Hub {
     }
 
     fn disconnect(&self, client: ClientId) {
-        let released = {
+        let (released, peer) = {
             let mut state = self.state();
-            state.clients.remove(&client);
+            let peer = state.clients.remove(&client).map(|e| e.peer);
             let released = state.lease.release(client);
             if released {
                 self.lease_changed(&state);
             }
-            released
+            (released, peer)
         };
         if released {
             self.stop_now("disconnected");
             self.lease_event(None, "disconnected");
+            if let Some(peer) = peer {
+                self.audit(
+                    Some(client),
+                    peer,
+                    "lease_lost",
+                    "disconnected",
+                    String::new(),
+                );
+            }
         }
     }
 
@@ -484,14 +686,21 @@ impl Hub {
                 Some(holder) if self.shared.watchdog.expired(Instant::now()) => {
                     state.lease.release(holder);
                     self.lease_changed(&state);
-                    true
+                    state.clients.get(&holder).map(|e| (holder, e.peer))
                 }
-                _ => false,
+                _ => None,
             }
         };
-        if expired {
+        if let Some((holder, peer)) = expired {
             self.stop_now("heartbeat_timeout");
             self.lease_event(None, "heartbeat_timeout");
+            self.audit(
+                Some(holder),
+                peer,
+                "lease_lost",
+                "heartbeat_timeout",
+                String::new(),
+            );
         }
     }
 }
@@ -501,7 +710,7 @@ pub struct Bridge {
     addr: SocketAddr,
     hub: Arc<Hub>,
     shutdown: watch::Sender<bool>,
-    server: JoinHandle<std::io::Result<()>>,
+    server: JoinHandle<()>,
     tasks: Vec<JoinHandle<()>>,
     control: Option<std::thread::JoinHandle<()>>,
     runlog: Option<RunLog>,
@@ -572,6 +781,24 @@ impl Bridge {
             what: "local address".into(),
             source,
         })?;
+        let tls = match &config.tls {
+            Some((cert, key)) => {
+                Some(listen::tls_acceptor(cert, key).map_err(BridgeError::Config)?)
+            }
+            None => None,
+        };
+        let scheme = if tls.is_some() { "https" } else { "http" };
+        let access = AccessPolicy::new(
+            scheme,
+            addr.port(),
+            &config.allow_hosts,
+            &config.allow_origins,
+        );
+        let viewer_code = if addr.ip().is_loopback() {
+            None
+        } else {
+            config.viewer_code.clone()
+        };
         let (telemetry_tx, _) = broadcast::channel(config.telemetry_buffer.max(1));
         let (shutdown_tx, shutdown_rx) = watch::channel(false);
         let mut capabilities: Vec<String> = [
@@ -606,6 +833,12 @@ impl Bridge {
             telemetry_dropped: AtomicU64::new(0),
             kicked: AtomicU64::new(0),
             shutdown: shutdown_rx,
+            access,
+            viewer_code,
+            operator_token: config.token.clone(),
+            throttle: Throttle::new(config.token_lockout),
+            log_once: LogOnce::default(),
+            listen: Arc::new(ListenStats::default()),
         });
         let tasks = vec![
             tokio::spawn(publish_telemetry(Arc::clone(&hub), control.telemetry)),
@@ -614,22 +847,25 @@ impl Bridge {
         ];
         let app = router(Arc::clone(&hub), config.web_dir.as_deref());
         let send_buffer = config.tcp_send_buffer;
-        let listener = listener.tap_io(move |tcp| {
+        let on_accept = move |tcp: &tokio::net::TcpStream| {
             if let Err(e) = tcp.set_nodelay(true) {
                 tracing::debug!("TCP_NODELAY: {e}");
             }
             if let Some(bytes) = send_buffer
-                && let Err(e) = socket2::SockRef::from(&*tcp).set_send_buffer_size(bytes)
+                && let Err(e) = socket2::SockRef::from(tcp).set_send_buffer_size(bytes)
             {
                 tracing::debug!("SO_SNDBUF {bytes}: {e}");
             }
-        });
-        let mut stop = hub.shutdown.clone();
-        let server = tokio::spawn(
-            axum::serve(listener, app)
-                .with_graceful_shutdown(async move { shutting_down(&mut stop).await })
-                .into_future(),
-        );
+        };
+        let server = tokio::spawn(listen::serve(
+            listener,
+            app,
+            tls,
+            config.limits,
+            Arc::clone(&hub.listen),
+            hub.shutdown.clone(),
+            on_accept,
+        ));
         Ok(Self {
             addr,
             hub,
@@ -654,6 +890,8 @@ impl Bridge {
             clients: self.hub.state().clients.len(),
             telemetry_dropped: self.hub.telemetry_dropped.load(Ordering::Relaxed),
             kicked: self.hub.kicked.load(Ordering::Relaxed),
+            evicted: self.hub.listen.evicted.load(Ordering::Relaxed),
+            refused: self.hub.listen.refused.load(Ordering::Relaxed),
         }
     }
 
@@ -703,15 +941,17 @@ pub const SHUTDOWN_LIMIT: Duration = Duration::from_millis(900);
 pub const BRIDGE_HEADER: &str = "x-cdcr-bridge";
 
 fn router(hub: Arc<Hub>, web_dir: Option<&std::path::Path>) -> Router {
-    router_of(hub, web_dir).layer(axum::middleware::map_response(
-        |mut response: Response| async move {
-            response.headers_mut().insert(
-                BRIDGE_HEADER,
-                axum::http::HeaderValue::from(PROTOCOL_VERSION),
-            );
-            response
-        },
-    ))
+    router_of(Arc::clone(&hub), web_dir)
+        .layer(middleware::from_fn_with_state(hub, guard))
+        .layer(axum::middleware::map_response(
+            |mut response: Response| async move {
+                response.headers_mut().insert(
+                    BRIDGE_HEADER,
+                    axum::http::HeaderValue::from(PROTOCOL_VERSION),
+                );
+                response
+            },
+        ))
 }
 
 fn router_of(hub: Arc<Hub>, web_dir: Option<&std::path::Path>) -> Router {
@@ -719,30 +959,257 @@ fn router_of(hub: Arc<Hub>, web_dir: Option<&std::path::Path>) -> Router {
         .route("/ws", get(websocket))
         .route("/runs", get(runs))
         .route("/runs/{file}", get(run_file))
+        .route("/audit", get(audit))
         .with_state(hub);
     match web_dir {
         Some(dir) => {
-            if !dir.join("index.html").is_file() {
-                tracing::warn!(
-                    "no index.html in {}: the page will not be served",
-                    dir.display()
-                );
-            }
-            router.fallback_service(tower_http::services::ServeDir::new(dir))
+            let files = Arc::new(PageFiles::load(dir));
+            router.fallback(move |request: Request| page_file(Arc::clone(&files), request))
         }
         None => router,
+    }
+}
+
+/// The files of the page: those `web/manifest.json` lists (written by the page's build,
+/// `scripts/web-manifest.mjs`, from what `index.html` loads), and nothing else of the
+/// directory.
+#[derive(Debug)]
+struct PageFiles {
+    dir: PathBuf,
+    files: std::collections::HashSet<String>,
+}
+
+#[derive(Deserialize)]
+struct Manifest {
+    files: Vec<String>,
+}
+
+impl PageFiles {
+    fn load(dir: &std::path::Path) -> Self {
+        let manifest = dir.join("manifest.json");
+        let files = match std::fs::read_to_string(&manifest)
+            .map_err(|e| e.to_string())
+            .and_then(|t| serde_json::from_str::<Manifest>(&t).map_err(|e| e.to_string()))
+        {
+            Ok(m) => m
+                .files
+                .into_iter()
+                // Only plain relative paths: never "..", never absolute.
+                .filter(|f| {
+                    !f.starts_with('/')
+                        && f.split('/')
+                            .all(|part| !part.is_empty() && part != "." && part != "..")
+                })
+                .collect(),
+            Err(e) => {
+                tracing::warn!(
+                    "{}: {e}: only index.html will be served (build the page with scripts/wasm-bundle.sh, which writes the list)",
+                    manifest.display()
+                );
+                std::iter::once("index.html".to_owned()).collect()
+            }
+        };
+        if !dir.join("index.html").is_file() {
+            tracing::warn!(
+                "no index.html in {}: the page will not be served",
+                dir.display()
+            );
+        }
+        Self {
+            dir: dir.to_owned(),
+            files,
+        }
+    }
+}
+
+/// Serves one file of the page (`/` is `index.html`), or 404 for anything the manifest does
+/// not list.
+async fn page_file(files: Arc<PageFiles>, request: Request) -> Response {
+    let path = request.uri().path().trim_start_matches('/');
+    let file = if path.is_empty() { "index.html" } else { path };
+    if !files.files.contains(file) {
+        return (StatusCode::NOT_FOUND, "not a file of the page").into_response();
+    }
+    let full = files.dir.join(file);
+    match tower::ServiceExt::oneshot(tower_http::services::ServeFile::new(full), request).await {
+        Ok(response) => response.map(axum::body::Body::new),
+        Err(e) => match e {},
+    }
+}
+
+/// The query parameters the guard reads: the class code and the operator token.
+#[derive(Deserialize, Default)]
+struct Credentials {
+    code: Option<String>,
+    token: Option<String>,
+}
+
+/// Checks every request before its handler: the `Host` (421 if it is not the bridge's), the
+/// `Origin` of a WebSocket upgrade (403 if it is not the bridge's own page or listed), and,
+/// on a network bind with a class code, the code (or the operator token) for watching.
+async fn guard(State(hub): State<Arc<Hub>>, request: Request, next: Next) -> Response {
+    let peer = request
+        .extensions()
+        .get::<ConnectInfo<SocketAddr>>()
+        .map_or_else(|| SocketAddr::from(([0, 0, 0, 0], 0)), |c| c.0);
+    let headers = request.headers();
+    let text = |name: header::HeaderName| headers.get(name).map(|v| v.to_str().ok());
+    let host = text(header::HOST);
+    let host_ok = match host {
+        None => true,
+        Some(None) => false,
+        Some(Some(h)) => hub.access.host_allowed(Some(h)),
+    };
+    if !host_ok {
+        if hub.log_once.first(peer, "host") {
+            tracing::warn!(
+                "refused a request from {peer} for another host ({:?}): 421 (DNS rebinding?); --allow-host names more",
+                host.flatten()
+            );
+        }
+        return (
+            StatusCode::MISDIRECTED_REQUEST,
+            "this bridge does not answer for that host name (see --allow-host)",
+        )
+            .into_response();
+    }
+    let host = host.flatten();
+    let path = request.uri().path().to_owned();
+    if path == "/ws" {
+        let origin = text(header::ORIGIN);
+        let origin_ok = match origin {
+            None => true,
+            Some(None) => false,
+            Some(Some(o)) => hub.access.origin_allowed(Some(o), host),
+        };
+        if !origin_ok {
+            if hub.log_once.first(peer, "origin") {
+                tracing::warn!(
+                    "refused a WebSocket from {peer} opened by another site ({:?}): 403; --allow-origin names more",
+                    origin.flatten()
+                );
+            }
+            return (
+                StatusCode::FORBIDDEN,
+                "this bridge accepts WebSockets only from its own page (see --allow-origin)",
+            )
+                .into_response();
+        }
+    }
+    let watching = path == "/ws" || path == "/runs" || path.starts_with("/runs/");
+    if let Some(code) = &hub.viewer_code
+        && watching
+    {
+        let given = Query::<Credentials>::try_from_uri(request.uri())
+            .map(|q| q.0)
+            .unwrap_or_default();
+        let ok = given.code.as_deref().is_some_and(|c| code.matches(c))
+            || given
+                .token
+                .as_deref()
+                .is_some_and(|t| hub.operator_token.matches(t));
+        if !ok {
+            if hub.log_once.first(peer, "code") {
+                tracing::info!("refused {peer} without the class code");
+            }
+            return (
+                StatusCode::FORBIDDEN,
+                "watching this bridge needs the class code: open the link you were given (…?code=…)",
+            )
+                .into_response();
+        }
+    }
+    next.run(request).await
+}
+
+/// `GET /audit[?limit=N]`: the newest N (default 1000) rows of the audit trail, for the
+/// operator only (the token as `Authorization: Bearer …` or `?token=`; wrong tokens count
+/// against the address like `acquire_lease`'s).
+async fn audit(
+    State(hub): State<Arc<Hub>>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    headers: HeaderMap,
+    Query(query): Query<HashMap<String, String>>,
+) -> Response {
+    let bearer = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "));
+    let presented = bearer.or(query.get("token").map(String::as_str));
+    let now = Instant::now();
+    if let Err(locked) = hub.throttle.check(peer.ip(), now) {
+        return (
+            StatusCode::TOO_MANY_REQUESTS,
+            format!(
+                "too many wrong tokens from {}: refused for {} s more",
+                peer.ip(),
+                locked.remaining.as_secs().max(1)
+            ),
+        )
+            .into_response();
+    }
+    match presented {
+        Some(token) if hub.operator_token.matches(token) => hub.throttle.succeeded(peer.ip()),
+        Some(_) => {
+            hub.throttle.failed(peer.ip(), now);
+            return (
+                StatusCode::FORBIDDEN,
+                "the audit trail is the operator's: wrong token",
+            )
+                .into_response();
+        }
+        None => {
+            return (
+                StatusCode::FORBIDDEN,
+                "the audit trail is the operator's: send the token (Authorization: Bearer …)",
+            )
+                .into_response();
+        }
+    }
+    let limit = query
+        .get("limit")
+        .and_then(|l| l.parse::<usize>().ok())
+        .unwrap_or(1000)
+        .clamp(1, 100_000);
+    match read_log(&hub, move |db| runlog::audit(db, limit)).await {
+        Ok(rows) => axum::Json(rows).into_response(),
+        Err(response) => response,
     }
 }
 
 async fn websocket(
     State(hub): State<Arc<Hub>>,
     Query(query): Query<WsQuery>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    conn: Option<Extension<Conn>>,
     upgrade: WebSocketUpgrade,
 ) -> Response {
+    // A WebSocket from here on: never closed to make room for others.
+    if let Some(Extension(conn)) = conn {
+        conn.mark_websocket();
+    }
     upgrade
         .max_message_size(MAX_FRAME_BYTES)
         .max_frame_size(MAX_FRAME_BYTES)
-        .on_upgrade(move |socket| connection(hub, socket, query.token))
+        .on_upgrade(move |socket| connection(hub, socket, query.token, peer))
+}
+
+/// A short description of a command for the audit trail (never a token).
+fn command_detail(command: &Command) -> String {
+    match command {
+        Command::StartExperiment { config } => {
+            let task = config
+                .get("task")
+                .and_then(|t| t.get("kind"))
+                .and_then(serde_json::Value::as_str)
+                .unwrap_or("?");
+            let controller = ExperimentConfig::from_json(&config.to_string())
+                .map_or_else(|_| "?".to_owned(), |c| c.controller.name().to_owned());
+            format!("task {task}, controller {controller}")
+        }
+        Command::Jog { theta, alpha } => format!("theta {theta} rad, alpha {alpha} rad"),
+        _ => String::new(),
+    }
 }
 
 /// Runs `read` on the run log off the async threads; a failure is a 500 response.
@@ -801,7 +1268,8 @@ async fn run_file(State(hub): State<Arc<Hub>>, Path(file): Path<String>) -> Resp
     }
 }
 
-async fn connection(hub: Arc<Hub>, socket: WebSocket, url_token: Option<String>) {
+async fn connection(hub: Arc<Hub>, socket: WebSocket, url_token: Option<String>, peer: SocketAddr) {
+    let gate = Arc::new(Mutex::new(AuditGate::new()));
     let client = hub.next_client.fetch_add(1, Ordering::Relaxed) + 1;
     let (queue_tx, queue_rx) = mpsc::channel(hub.client_queue);
     let kick = Arc::new(Notify::new());
@@ -812,6 +1280,7 @@ async fn connection(hub: Arc<Hub>, socket: WebSocket, url_token: Option<String>)
         ClientEntry {
             queue: queue_tx,
             kick: Arc::clone(&kick),
+            peer,
         },
     );
     hub.send_to(client, &hub.hello(client));
@@ -828,7 +1297,8 @@ async fn connection(hub: Arc<Hub>, socket: WebSocket, url_token: Option<String>)
         tokio::select! {
             message = stream.next() => match message {
                 Some(Ok(Message::Text(text))) => {
-                    hub.on_text(client, text.as_str(), url_token.as_deref(), &rate).await;
+                    hub.on_text(client, peer, text.as_str(), url_token.as_deref(), &rate, &gate)
+                        .await;
                 }
                 Some(Ok(Message::Binary(_))) => hub.send_to(client, &ServerMessage::Error {
                     id: None,

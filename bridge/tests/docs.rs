@@ -57,6 +57,7 @@ fn server_examples_are_server_messages() {
         ErrorCode::Binary,
         ErrorCode::NotOperator,
         ErrorCode::BadToken,
+        ErrorCode::TokenLocked,
         ErrorCode::EstopLatched,
         ErrorCode::OutOfRange,
         ErrorCode::InvalidConfig,

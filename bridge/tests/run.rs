@@ -230,6 +230,12 @@ async fn the_page_is_served() {
     .unwrap();
     std::fs::create_dir(web.path().join("pkg")).unwrap();
     std::fs::write(web.path().join("pkg").join("core.js"), "export {};").unwrap();
+    // The files the page's build lists (scripts/web-manifest.mjs); only those are served.
+    std::fs::write(
+        web.path().join("manifest.json"),
+        r#"{"files": ["index.html", "pkg/core.js"]}"#,
+    )
+    .unwrap();
     let dir = web.path().to_owned();
     let bridge = TestBridge::start_with(|c| c.web_dir = Some(dir)).await;
     let (code, body) = bridge.get("/").await;

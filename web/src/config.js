@@ -1,10 +1,18 @@
 // Experiment configurations: the paper's base from the core (`paperConfig`), the Table 1
 // parameters from the form edited into it, and the page's own limits on what it will run.
-import { paperConfig } from "../pkg/cdcr_wasm.js";
+import { paperConfig, taskNames, controllerNames, plantPresets } from "../pkg/cdcr_wasm.js";
 
-export const TASKS = ["setpoint", "circle", "cardioid", "polyline", "spiral"];
-export const CONTROLLERS = ["qpso-mpc", "pso-mpc", "mpc", "qpso-nmpc"];
-export const PLANTS = ["ideal", "lab", "lab-ekf"];
+// The tasks, controllers and plant presets the core knows, filled from the core by `loadNames`
+// once the WebAssembly is initialised (so no list is kept here as well).
+export const TASKS = [];
+export const CONTROLLERS = [];
+export const PLANTS = [];
+
+export function loadNames() {
+  TASKS.splice(0, TASKS.length, ...taskNames());
+  CONTROLLERS.splice(0, CONTROLLERS.length, ...controllerNames());
+  PLANTS.splice(0, PLANTS.length, ...plantPresets());
+}
 
 // Per-step and per-run swarm work the page refuses (evaluations of the cost).
 export const MAX_WORK_PER_STEP = 1e5;

@@ -1,7 +1,7 @@
 // The teaching page: the form, the worker that runs the experiments, the 3D replay, the plots,
 // the metrics table and sharing by URL.
-import init, { configToQuery, queryToConfig, paperConfig } from "../pkg/cdcr_wasm.js";
-import { TASKS, CONTROLLERS, PLANTS, PARAMS, EXTRA, buildConfig, applyParams, paramsOf, extrasOf, checkParam, checkWork } from "./config.js";
+import init, { configToQuery, queryToConfig, paperConfig, controllerOf } from "../pkg/cdcr_wasm.js";
+import { TASKS, CONTROLLERS, PLANTS, PARAMS, EXTRA, loadNames, applyParams, paramsOf, extrasOf, checkParam, checkWork } from "./config.js";
 import { RobotView } from "./scene.js";
 import { Plots } from "./plots.js";
 import { initRig } from "./rig.js";
@@ -11,6 +11,8 @@ const $ = (id) => document.getElementById(id);
 const COLORS = { "qpso-mpc": "#1f77b4", "pso-mpc": "#d62728", mpc: "#2ca02c", "qpso-nmpc": "#9467bd" };
 const SWARMS = ["qpso-mpc", "pso-mpc", "qpso-nmpc"]; // the controllers that optimise with a swarm
 const METRICS = ["mean_error_cm", "std_error_cm", "max_error_cm", "response_time_s", "solver_time_median_us"];
+const MAX_SEED = 2n ** 53n - 1n; // the largest seed a JavaScript number holds exactly
+const SEED_RANGE = "a whole number from 0 to 2⁵³−1 (9007199254740991)";
 
 // Page state, also exposed as window.cdcr for the tests.
 const page = {
@@ -19,6 +21,10 @@ const page = {
   controllers: [], // controllers of the current experiment, in order
   configs: [], // their configuration objects
   shared: null, // a configuration restored from the URL, used as-is until the form changes
+  base: null, // that configuration, kept after edits: what the form does not show stays exact
+  basePlant: null, // the plant preset the form showed for it
+  runId: 0, // the experiment the worker's messages must belong to (stale ones are dropped)
+  timerResolutionUs: null, // the clock's resolution, µs (solver times are rounded to it)
   clicks: [], // performance.now() of handled clicks (responsiveness test)
   view: null, // the RobotView and the SwarmView (for the tests and for profiling)
   swarm: null,
@@ -92,26 +98,118 @@ function selectedControllers() {
   return [...tickOrder.filter((c) => ticked.includes(c)), ...ticked.filter((c) => !tickOrder.includes(c))];
 }
 
+// A whole-number field's value: a Number, or an error message (empty, rejected by the number
+// box, fractional, negative, or above what a JavaScript number holds exactly).
+function readWhole(input) {
+  if (input.validity.badInput) return { error: `not a number this box can hold: ${SEED_RANGE}` };
+  const text = input.value.trim();
+  if (text === "") return { error: `enter ${SEED_RANGE}` };
+  if (!/^\d+$/.test(text)) return { error: SEED_RANGE };
+  if (BigInt(text) > MAX_SEED) return { error: `${text} is above 2⁵³−1, the largest seed this page holds exactly (the command line takes any 64-bit seed)` };
+  return { value: Number(text) };
+}
+
+// Shows (or clears) a field's message, tied to its input (aria-invalid, aria-describedby),
+// and unfolds the group it is in.
+function markField(id, message) {
+  const error = $(`err-${id}`);
+  error.textContent = message;
+  const input = $(id);
+  if (!input || input.tagName === "DIV") return;
+  if (message) {
+    input.setAttribute("aria-invalid", "true");
+    const group = input.closest("details");
+    if (group) { group.open = true; group.classList.add("invalid"); }
+  } else input.removeAttribute("aria-invalid");
+  const described = new Set((input.getAttribute("aria-describedby") ?? "").split(/\s+/).filter(Boolean));
+  described.add(`err-${id}`);
+  input.setAttribute("aria-describedby", [...described].join(" "));
+}
+
+// The label text of a field, for the summary beside Run.
+function fieldName(id) {
+  if (id === "controllers") return "Controllers";
+  const label = $(id)?.closest("label");
+  return (label?.firstChild?.textContent ?? id).trim();
+}
+
+// The summary beside Run of why it did not run, each problem linked to its field.
+function showRunProblems(problems) {
+  const box = $("run-problems");
+  box.replaceChildren();
+  box.hidden = !problems.length;
+  if (!problems.length) return;
+  box.append(`Not run: ${problems.length === 1 ? "one setting needs" : `${problems.length} settings need`} attention — `);
+  problems.forEach(({ id, message }, i) => {
+    if (i) box.append("; ");
+    const a = document.createElement("a");
+    a.href = `#${id}`;
+    a.textContent = fieldName(id);
+    a.onclick = (e) => { e.preventDefault(); $(id)?.closest("details")?.setAttribute("open", ""); $(id)?.focus(); };
+    box.append(a, `: ${message}`);
+  });
+  $("status").textContent = "not run";
+}
+
 // Reads and checks the form; returns {task, plant, seed, params, controllers} or null, with a
-// message beside each bad field.
+// message beside each bad field and a summary beside Run.
 function readForm() {
-  let ok = true;
-  const fail = (id, message) => { $(`err-${id}`).textContent = message; if (message) ok = false; };
-  const seed = Number($("seed").value);
-  fail("seed", Number.isInteger(seed) && seed >= 0 && seed <= 2 ** 53 - 1 ? "" : "a whole number from 0 to 2⁵³−1");
+  const problems = [];
+  for (const group of document.querySelectorAll("details.group")) group.classList.remove("invalid");
+  const fail = (id, message) => { markField(id, message); if (message) problems.push({ id, message }); };
+  const seedRead = readWhole($("seed"));
+  fail("seed", seedRead.error ?? "");
+  const seed = seedRead.value;
   const params = {};
   for (const spec of PARAMS) {
     params[spec.id] = Number($(spec.id).value);
-    fail(spec.id, $(spec.id).value === "" ? "enter a number" : checkParam(spec, params[spec.id]));
+    fail(spec.id, $(spec.id).validity.badInput ? "not a number this box can hold" : $(spec.id).value === "" ? "enter a number" : checkParam(spec, params[spec.id]));
   }
   for (const spec of EXTRA) {
-    const text = $(spec.id).value.trim();
+    const input = $(spec.id);
+    const text = input.value.trim();
+    if (input.validity.badInput) { fail(spec.id, "not a number this box can hold"); continue; }
+    if (spec.int && spec.blank && text !== "") {
+      const whole = readWhole(input);
+      params[spec.id] = whole.value ?? NaN;
+      fail(spec.id, whole.error ?? checkParam(spec, params[spec.id]));
+      continue;
+    }
     params[spec.id] = text === "" && spec.blank ? null : Number(text);
     fail(spec.id, text === "" && !spec.blank ? "enter a number" : checkParam(spec, params[spec.id]));
   }
   const controllers = selectedControllers();
   fail("controllers", controllers.length ? "" : "pick at least one controller");
-  return ok ? { task: $("task").value, plant: $("plant").value, seed, params, controllers } : null;
+  showRunProblems(problems);
+  return problems.length ? null : { task: $("task").value, plant: $("plant").value, seed, params, controllers };
+}
+
+// Copies the settings every controller has (horizon, weights, bounds) from one controller
+// configuration into another, whole, so per-axis values the form does not show stay exact.
+function carrySettings(from, to) {
+  for (const key of ["horizon", "weights", "bounds"]) {
+    if (from[key] && to[key] && JSON.stringify(Object.keys(from[key])) === JSON.stringify(Object.keys(to[key]))) {
+      to[key] = structuredClone(from[key]);
+    }
+  }
+}
+
+// The first controller's configuration from the form: the paper's, or, after a shared link,
+// the link's configuration (as long as its task and plant are still chosen) with the form's
+// edits applied, so an edit to one field leaves the others exactly as the link gave them.
+function firstConfig(form) {
+  const controller = form.controllers[0];
+  const config = JSON.parse(paperConfig(form.task, controller, form.plant, BigInt(form.seed)));
+  const base = page.base;
+  if (base && base.task.kind === form.task) {
+    for (const key of Object.keys(base)) {
+      if (!["seed", "controller", "plant"].includes(key)) config[key] = structuredClone(base[key]);
+    }
+    if (form.plant === page.basePlant) config.plant = structuredClone(base.plant);
+    if (controllerOf(JSON.stringify(base)) === controller) config.controller = structuredClone(base.controller);
+    else carrySettings(base.controller, config.controller);
+  }
+  return applyParams(config, form.params);
 }
 
 // The configurations of the form's experiment, one per controller, or null (messages shown).
@@ -120,25 +218,30 @@ function readForm() {
 function experimentConfigs() {
   const form = readForm();
   if (!form) return null;
-  const first = page.shared ?? buildConfig(form, form.controllers[0]);
+  const first = page.shared ?? firstConfig(form);
   const configs = form.controllers.map((c, i) => {
     if (i === 0) return first;
     const config = structuredClone(first);
     config.controller = JSON.parse(paperConfig(form.task, c, form.plant, BigInt(form.seed))).controller;
+    carrySettings(first.controller, config.controller);
     return applyParams(config, { ...paramsOf(first), ...form.params });
   });
   // The page's work limits, then the core's own validation.
   for (const [i, config] of configs.entries()) {
     const problems = checkWork(config);
-    for (const p of problems) $(`err-${p.field}`).textContent = `${form.controllers[i]}: ${p.message}`;
-    if (problems.length) return null;
+    for (const p of problems) markField(p.field, `${form.controllers[i]}: ${p.message}`);
+    if (problems.length) {
+      showRunProblems(problems.map((p) => ({ id: p.field, message: `${form.controllers[i]}: ${p.message}` })));
+      return null;
+    }
     try {
       configToQuery(JSON.stringify(config));
     } catch (e) {
       const message = `${form.controllers[i]}: ${e.message ?? e}`;
       // Beside the field the core names, if it is one of the form's, and in the alert.
       const spec = EXTRA.find((s) => s.core && message.includes(s.core));
-      if (spec) $(`err-${spec.id}`).textContent = message;
+      if (spec) markField(spec.id, message);
+      showRunProblems([{ id: spec?.id ?? "task", message }]);
       showAlert(message);
       return null;
     }
@@ -153,6 +256,7 @@ function setForm(config, controllers) {
   const plant = PLANTS.find((p) => JSON.stringify(JSON.parse(paperConfig(config.task.kind, "mpc", p, 0n)).plant) === JSON.stringify(config.plant));
   const byEstimator = PLANTS.find((p) => p !== "ideal" && JSON.parse(paperConfig(config.task.kind, "mpc", p, 0n)).plant.estimator.kind === config.plant.estimator?.kind);
   $("plant").value = plant ?? byEstimator ?? "lab";
+  page.basePlant = $("plant").value;
   $("seed").value = String(config.seed);
   const params = paramsOf(config);
   for (const spec of PARAMS) if (params[spec.id] !== undefined) $(spec.id).value = String(params[spec.id]);
@@ -169,6 +273,8 @@ const workerReady = new Promise((resolve) => {
 const csvWaiters = new Map();
 
 worker.onmessage = ({ data }) => {
+  // Progress, results and failures of an experiment since replaced or reset are dropped.
+  if (["progress", "result", "error"].includes(data.type) && data.run !== page.runId) return;
   switch (data.type) {
     case "progress":
       $("progress").max = data.total || 1;
@@ -201,6 +307,7 @@ function start(paused = false) {
   const experiment = experimentConfigs();
   if (!experiment) return false;
   showAlert("");
+  showRunProblems([]);
   stopReplay();
   page.controllers = experiment.controllers;
   page.configs = experiment.configs;
@@ -212,8 +319,10 @@ function start(paused = false) {
   plots.clear();
   $("metrics").tBodies[0].replaceChildren();
   $("legend").innerHTML = page.controllers.map((c, i) => `<span><i style="background:${COLORS[c]}"></i>${c}${i ? " (ghost)" : ""}</span>`).join("");
+  page.runId++;
   worker.postMessage({
     type: "start",
+    run: page.runId,
     paused,
     runs: experiment.controllers.map((controller, i) => ({ controller, json: JSON.stringify(experiment.configs[i]) })),
   });
@@ -224,14 +333,49 @@ function start(paused = false) {
 
 // ---- results -----------------------------------------------------------------------------
 
-function formatMetric(value) {
-  return typeof value === "number" && Number.isFinite(value) ? value.toFixed(4) : "—";
+// A number to `digits` significant figures, without an exponent or grouping.
+const significant = (value, digits) =>
+  new Intl.NumberFormat("en-US", { maximumSignificantDigits: digits, useGrouping: false }).format(value);
+
+// The cells of one metric column: 3 significant figures, more (up to 17) where two controllers
+// differ below that, so different values never print the same. Solver times are rounded to
+// the timer's resolution first (they cannot be known better).
+function formatColumn(values, metric, resolutionUs = page.timerResolutionUs) {
+  const shown = values.map((v) => {
+    if (typeof v !== "number" || !Number.isFinite(v)) return null;
+    if (metric === "solver_time_median_us" && resolutionUs) return Math.round(v / resolutionUs) * resolutionUs;
+    return v;
+  });
+  return shown.map((v) => {
+    if (v === null) return "—";
+    if (metric === "solver_time_median_us" && resolutionUs) {
+      const decimals = Math.max(0, -Math.floor(Math.log10(resolutionUs) + 1e-9));
+      return v.toFixed(decimals);
+    }
+    let digits = 3;
+    while (digits < 17 && shown.some((w) => w !== null && w !== v && significant(w, digits) === significant(v, digits))) digits++;
+    return significant(v, digits);
+  });
+}
+
+// The resolution of performance.now(), µs: the smallest step seen between distinct readings.
+function timerResolution() {
+  let least = Infinity, last = performance.now();
+  const until = last + 3;
+  while (last < until) {
+    const now = performance.now();
+    if (now > last) { least = Math.min(least, now - last); last = now; }
+  }
+  const us = least * 1000;
+  // To the nearest of the usual resolutions (5 µs cross-origin isolated, 100 µs otherwise).
+  return [1, 5, 10, 20, 50, 100, 1000].find((r) => r >= us * 0.9) ?? 1000;
 }
 
 function showResults() {
   const colors = page.runs.map((r) => COLORS[r.controller]);
   // The metrics table, one row per controller, as the command line prints it.
-  const rows = page.runs.map(({ controller, metrics }) => {
+  const cells = Object.fromEntries(METRICS.map((m) => [m, formatColumn(page.runs.map((r) => r.metrics[m]), m)]));
+  const rows = page.runs.map(({ controller, metrics }, row) => {
     const tr = document.createElement("tr");
     const name = document.createElement("th");
     name.scope = "row";
@@ -242,7 +386,7 @@ function showResults() {
       td.dataset.metric = m;
       td.dataset.controller = controller;
       td.dataset.value = metrics[m] ?? "";
-      td.textContent = formatMetric(metrics[m]);
+      td.textContent = cells[m][row];
       tr.append(td);
     }
     return tr;
@@ -319,6 +463,21 @@ async function share() {
   }
 }
 
+// The controllers of a `compare=` list: each known to the core, each once (in order, without
+// the shared link's own), so the list can never ask for more runs than there are controllers.
+function compareList(text, first) {
+  const names = decodeURIComponent(text).split(",").filter(Boolean);
+  const out = [];
+  for (const c of names) {
+    if (!CONTROLLERS.includes(c)) {
+      const shown = c.length > 40 ? `${c.slice(0, 40)}…` : c;
+      throw new Error(`unknown controller '${shown}' in compare (the controllers are ${CONTROLLERS.join(", ")})`);
+    }
+    if (c !== first && !out.includes(c)) out.push(c);
+  }
+  return out;
+}
+
 // Restores an experiment from the page's URL query; returns whether one was restored.
 function restoreFromUrl() {
   const query = location.search.slice(1);
@@ -327,15 +486,15 @@ function restoreFromUrl() {
   const compare = pairs.find((p) => p.startsWith("compare="));
   const core = pairs.filter((p) => !p.startsWith("compare=")).join("&");
   try {
-    const config = JSON.parse(queryToConfig(core));
-    const others = compare ? decodeURIComponent(compare.slice("compare=".length)).split(",").filter(Boolean) : [];
-    for (const c of others) if (!CONTROLLERS.includes(c)) throw new Error(`unknown controller '${c}' in compare`);
-    const first = controllerName(config.controller);
-    const controllers = [first, ...others.filter((c) => c !== first)];
+    const json = queryToConfig(core);
+    const config = JSON.parse(json);
+    const first = controllerOf(json);
+    const controllers = [first, ...(compare ? compareList(compare.slice("compare=".length), first) : [])];
     const problems = checkWork(config);
     if (problems.length) throw new Error(problems[0].message);
     setForm(config, controllers);
     page.shared = config;
+    page.base = config;
     // The checkboxes list controllers in a fixed order; keep the shared one first.
     page.sharedOrder = controllers;
     return true;
@@ -343,11 +502,6 @@ function restoreFromUrl() {
     showAlert(`This shared link could not be read (${e.message ?? e}); showing the default experiment instead.`);
     return false;
   }
-}
-
-function controllerName(controller) {
-  if (controller.kind === "nonlinear") return "qpso-nmpc";
-  return { qp: "mpc", pso: "pso-mpc", qpso: "qpso-mpc" }[controller.solver.kind];
 }
 
 function download(name, href) {
@@ -369,12 +523,31 @@ async function exportCsv() {
   setTimeout(() => URL.revokeObjectURL(url), 1000);
 }
 
+// Stops and forgets the experiment in flight (its late messages are dropped: a new run id).
+function resetRun(status) {
+  page.runId++;
+  worker.postMessage({ type: "reset" });
+  stopReplay();
+  page.runs = [];
+  page.configs = [];
+  plots.clear();
+  swarm.reset();
+  $("metrics").tBodies[0].replaceChildren();
+  view.setRobots(selectedControllers().map((c) => COLORS[c]));
+  $("progress").max = 1;
+  $("progress").value = 0;
+  $("status").textContent = status;
+  setState("idle");
+}
+
 // ---- start-up ------------------------------------------------------------------------------
 
 let view, plots, swarm;
 
 async function main() {
   await init();
+  loadNames();
+  page.timerResolutionUs = timerResolution();
   buildForm();
   view = new RobotView($("view"));
   page.view = view;
@@ -401,23 +574,20 @@ async function main() {
     } else start(false);
   };
   $("pause").onclick = () => worker.postMessage({ type: "pause" });
+  // Step during a run pauses it and takes one more step (the run is kept); otherwise it steps
+  // the paused experiment, or prepares the form's and takes its first step.
   $("step").onclick = () => {
-    if (page.state !== "paused" && !start(true)) return;
+    if (page.state === "running") worker.postMessage({ type: "pause" });
+    else if (page.state !== "paused" && !start(true)) return;
     worker.postMessage({ type: "step", count: 1 });
   };
-  $("reset").onclick = () => {
-    worker.postMessage({ type: "reset" });
-    stopReplay();
-    page.runs = [];
-    page.configs = [];
-    plots.clear();
-    swarm.reset();
-    $("metrics").tBodies[0].replaceChildren();
-    view.setRobots(selectedControllers().map((c) => COLORS[c]));
-    $("progress").value = 0;
-    $("status").textContent = "reset";
-    setState("idle");
-  };
+  $("reset").onclick = () => resetRun("reset");
+  // A new task or plant stops the experiment in flight: it would finish under the new form.
+  for (const id of ["task", "plant"]) {
+    $(id).addEventListener("change", () => {
+      if (page.state === "running" || page.state === "paused") resetRun(`the ${id} changed, so the run was stopped: press Run for the new one`);
+    });
+  }
   $("share").onclick = share;
   $("reset-view").onclick = () => view.resetView();
   $("drawing").value = view.drawing;

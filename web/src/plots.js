@@ -2,10 +2,13 @@
 // and solver time, each over time, one series per controller.
 import uPlot from "uplot";
 
+// A plot's width: its holder's (plots resize with their container, down to a phone's).
+const plotWidth = (holder) => Math.max(200, Math.floor(holder.clientWidth || 420));
+
 // Builds one plot in `holder` from x values and series [{label, values, color, dash}].
 function plot(holder, title, yLabel, x, series) {
   holder.replaceChildren();
-  const width = Math.max(280, holder.clientWidth || 420);
+  const width = plotWidth(holder);
   const options = {
     title,
     width,
@@ -23,6 +26,13 @@ export class Plots {
   constructor(holders) {
     this.holders = holders; // {error, theta, alpha, cables, solver}: elements
     this.plots = {};
+    this.resizer = new ResizeObserver(() => {
+      for (const [name, p] of Object.entries(this.plots)) {
+        const width = plotWidth(this.holders[name]);
+        if (width !== p.width) p.setSize({ width, height: p.height });
+      }
+    });
+    for (const h of Object.values(holders)) this.resizer.observe(h);
   }
 
   clear() {

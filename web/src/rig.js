@@ -30,16 +30,33 @@ const ERROR_HINTS = {
 
 const $ = (id) => document.getElementById(id);
 
-// The operator URL the bridge prints is `/?token=…`: take the token out of the address before
-// the page reads its query as a shared experiment (main.js), and so that Share never copies it.
-const urlToken = (() => {
+// The operator URL the bridge prints is `/?token=…`, a class link `/?code=…` (the class code a
+// bridge on the lab network asks viewers for): take both out of the address before the page
+// reads its query as a shared experiment (main.js), and so that Share never copies them. The
+// code is kept for this tab (sessionStorage), so a reload still connects.
+function takeFromAddress(name) {
   const pairs = location.search.slice(1).split("&").filter(Boolean);
-  const token = pairs.find((p) => p.startsWith("token="));
-  if (token === undefined) return "";
-  const rest = pairs.filter((p) => !p.startsWith("token="));
+  const found = pairs.find((p) => p.startsWith(`${name}=`));
+  if (found === undefined) return "";
+  const rest = pairs.filter((p) => !p.startsWith(`${name}=`));
   history.replaceState(null, "", `${location.pathname}${rest.length ? `?${rest.join("&")}` : ""}${location.hash}`);
-  try { return decodeURIComponent(token.slice("token=".length)); } catch { return ""; }
+  try { return decodeURIComponent(found.slice(name.length + 1)); } catch { return ""; }
+}
+const urlToken = takeFromAddress("token");
+const classCode = (() => {
+  const code = takeFromAddress("code");
+  try {
+    if (code) sessionStorage.setItem("cdcr-class-code", code);
+    return code || sessionStorage.getItem("cdcr-class-code") || "";
+  } catch { return code; }
 })();
+
+// A bridge URL with the class code, if there is one.
+function withCode(path) {
+  const url = new URL(path, location.href);
+  if (classCode) url.searchParams.set("code", classCode);
+  return url;
+}
 
 const rig = {
   connection: "none", // none (no bridge) | connecting | connected | reconnecting
@@ -208,7 +225,7 @@ function build(section) {
 // ---- the connection ------------------------------------------------------------------------
 
 function connect() {
-  const url = new URL("/ws", location.href);
+  const url = withCode("/ws");
   url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
   rig.connection = attempt ? "reconnecting" : "connecting";
   rig.reconnectInMs = null;
@@ -449,7 +466,7 @@ async function fetchRunConfig(id) {
   if (rig.fetchedRun === id) return;
   rig.fetchedRun = id;
   try {
-    const response = await fetch(new URL(`/runs/${id}.json`, location.href), { cache: "no-store" });
+    const response = await fetch(withCode(`/runs/${id}.json`), { cache: "no-store" });
     if (!response.ok) return; // an older bridge: the run stays measured-only
     const { config } = await response.json();
     if (rig.run?.id === id) predictRun(id, config);

@@ -28,16 +28,63 @@ export class SwarmView {
     this.drawn = -1; // generation on the canvas
     this.select.addEventListener("change", () => this.refresh());
     this.zoom.addEventListener("change", () => this.draw(this.drawn));
-    new ResizeObserver(() => { this.size(); this.draw(this.drawn); }).observe(canvas);
+    new ResizeObserver(() => { this.size(); if (this.still) this.drawStill(); else this.draw(this.drawn); }).observe(canvas);
     this.size();
     this.reset();
   }
 
-  // No experiment: nothing to show.
+  // No experiment: an illustration of what will be shown, and how to get the real thing.
   reset() {
     this.select.replaceChildren();
     this.select.disabled = true;
-    this.clear("Run an experiment with qpso-mpc, pso-mpc or qpso-nmpc to see its swarm here.");
+    this.clear("Before a run, an illustration: press Run with qpso-mpc, pso-mpc or qpso-nmpc to see the particles of each step here.");
+    this.still = true;
+    this.drawStill();
+  }
+
+  // A still of a swarm converging (an illustration, not a computed trace): the box of the
+  // first move, scattered particles drawn lighter the earlier their generation, the best.
+  drawStill() {
+    const ctx = this.canvas.getContext("2d");
+    const W = this.canvas.width, H = this.canvas.height;
+    if (!W || !H) return;
+    this.canvas.dataset.still = "true";
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.fillStyle = BACKGROUND;
+    ctx.fillRect(0, 0, W, H);
+    const r = this.ratio || 1, pad = 28 * r;
+    ctx.strokeStyle = "#9aa3b2";
+    ctx.lineWidth = r;
+    ctx.strokeRect(pad, pad / 2, W - 1.5 * pad, H - 1.5 * pad);
+    ctx.fillStyle = "#5b6475";
+    ctx.font = `${11 * r}px system-ui, sans-serif`;
+    ctx.fillText("Δθ̇ (first move)", W / 2 - 40 * r, H - 6 * r);
+    ctx.save();
+    ctx.translate(12 * r, H / 2 + 40 * r);
+    ctx.rotate(-Math.PI / 2);
+    ctx.fillText("Δα̇", 0, 0);
+    ctx.restore();
+    // A fixed pseudo-random scatter contracting onto the best.
+    let seed = 7;
+    const rand = () => ((seed = (seed * 16807) % 2147483647) / 2147483647);
+    const bx = pad + 0.62 * (W - 1.5 * pad), by = pad / 2 + 0.4 * (H - 1.5 * pad);
+    for (const [spread, alpha] of [[0.45, 0.25], [0.2, 0.5], [0.06, 0.9]]) {
+      ctx.fillStyle = `rgba(31, 119, 180, ${alpha})`;
+      for (let i = 0; i < 30; i++) {
+        const x = bx + (rand() - 0.5) * 2 * spread * (W - 1.5 * pad);
+        const y = by + (rand() - 0.5) * 2 * spread * (H - 1.5 * pad);
+        ctx.beginPath();
+        ctx.arc(Math.min(W - pad / 2, Math.max(pad, x)), Math.min(H - pad, Math.max(pad / 2, y)), 2.5 * r, 0, 2 * Math.PI);
+        ctx.fill();
+      }
+    }
+    ctx.strokeStyle = "#1d2330";
+    ctx.lineWidth = 2 * r;
+    ctx.beginPath();
+    ctx.arc(bx, by, 7 * r, 0, 2 * Math.PI);
+    ctx.stroke();
+    ctx.fillStyle = "#1d2330";
+    ctx.fillText("illustration: the swarm contracts onto its best, P_g", pad + 4 * r, pad / 2 + 14 * r);
   }
 
   // The swarm controllers of a new experiment (colours by name) and its sampling period.
@@ -51,6 +98,8 @@ export class SwarmView {
   }
 
   clear(message) {
+    this.still = false;
+    delete this.canvas.dataset.still;
     this.trace = null;
     this.pending = null; // a late reply belongs to the previous experiment
     this.again = false;

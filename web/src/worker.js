@@ -1,6 +1,8 @@
 // The experiment worker: loads the WebAssembly core and steps one experiment per controller in
 // short time slices, so the page stays responsive. Messages in:
-//   {type: "start", runs: [{controller, json}], paused}   new experiments (replacing any)
+//   {type: "start", run, runs: [{controller, json}], paused}   new experiments (replacing any);
+//                                                          `run` tags their progress, results
+//                                                          and errors, so the page drops stale ones
 //   {type: "resume"} | {type: "pause"} | {type: "step", count} | {type: "reset"}
 //   {type: "csv", controller, id}                          the log of one controller as CSV
 //   {type: "swarm", controller, step, id}                  the swarm of one controller's step
@@ -18,6 +20,7 @@ const SLICE_MS = 25; // work per slice before yielding to the message queue
 
 let runs = []; // [{controller, json, experiment}]
 let running = false;
+let runId = 0; // the page's id of the experiment, echoed in progress, result and error
 let generation = 0; // bumps on every start/reset so stale slices stop
 // Swarm traces: a copy of a run replays its steps up to the one asked for and records that one
 // (the same seed gives the same steps); or the running experiment records its next step.
@@ -39,7 +42,7 @@ function totals() {
 }
 
 function postProgress() {
-  postMessage({ type: "progress", ...totals(), states: runs.map((r) => Array.from(r.experiment.state())) });
+  postMessage({ type: "progress", run: runId, ...totals(), states: runs.map((r) => Array.from(r.experiment.state())) });
 }
 
 // Everything the page needs to draw a finished (or paused) run.
@@ -56,7 +59,7 @@ function postResult() {
       columns,
     };
   });
-  postMessage({ type: "result", ...totals(), runs: out });
+  postMessage({ type: "result", run: runId, ...totals(), runs: out });
 }
 
 // A JsSwarmTrace as plain typed arrays (freed here), and the buffers to transfer.
@@ -138,6 +141,7 @@ onmessage = async ({ data }) => {
       case "start": {
         generation++;
         freeAll();
+        runId = data.run ?? 0;
         runs = data.runs.map(({ controller, json }) => ({ controller, json, experiment: new JsExperiment(json) }));
         running = !data.paused;
         postProgress();
@@ -180,6 +184,6 @@ onmessage = async ({ data }) => {
     }
   } catch (e) {
     running = false;
-    postMessage({ type: "error", message: String(e?.message ?? e) });
+    postMessage({ type: "error", run: runId, message: String(e?.message ?? e) });
   }
 };

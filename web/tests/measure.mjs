@@ -15,7 +15,7 @@
 // `node web/tests/measure.mjs [--runs N] [--drawing 2d|webgl] [--uncapped] [screenshot.png]`
 import { readdirSync, readFileSync } from "node:fs";
 import { loadavg } from "node:os";
-import { chromium } from "playwright-core";
+import { launchChromium } from "./chromium.mjs";
 import { serve } from "./serve.mjs";
 
 const args = process.argv.slice(2);
@@ -176,10 +176,7 @@ async function measure(browser, server, drawing, last) {
 }
 
 const server = await serve();
-const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
-  args: ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync", ...(uncapped ? ["--disable-frame-rate-limit"] : [])],
-});
+const browser = await launchChromium(uncapped ? ["--disable-frame-rate-limit"] : []);
 try {
   const results = [];
   for (let i = 0; i < runs; i++) {

@@ -7,7 +7,7 @@ import assert from "node:assert/strict";
 import { execFileSync } from "node:child_process";
 import { existsSync } from "node:fs";
 import { fileURLToPath } from "node:url";
-import { chromium } from "playwright-core";
+import { launchChromium } from "./chromium.mjs";
 import { serve } from "./serve.mjs";
 
 const repo = fileURLToPath(new URL("../..", import.meta.url));
@@ -15,10 +15,7 @@ let server, browser;
 
 before(async () => {
   server = await serve();
-  browser = await chromium.launch({
-    executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
-    args: ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"],
-  });
+  browser = await launchChromium();
 });
 
 after(async () => {
@@ -26,8 +23,9 @@ after(async () => {
   await server?.close();
 });
 
-// A fresh page at `query`, with its console errors collected, once the page is ready.
-async function open(query = "") {
+// A fresh page at `query`, with its console errors collected, once the page is ready; the
+// advanced parameters (folded by group) are unfolded so that the tests can fill them.
+async function open(query = "", { folded = false } = {}) {
   const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
   const page = await context.newPage();
   const errors = [];
@@ -35,6 +33,7 @@ async function open(query = "") {
   page.on("pageerror", (e) => errors.push(String(e)));
   await page.goto(server.url + query);
   await page.waitForFunction(() => ["idle", "running", "done", "error"].includes(document.body.dataset.state), null, { timeout: 30_000 });
+  if (!folded) await page.evaluate(() => { for (const d of document.querySelectorAll("details.group")) d.open = true; });
   return { page, errors, close: () => context.close() };
 }
 
@@ -174,7 +173,8 @@ test("circle, qpso-mpc, ideal, seed 0 gives the native CLI's mean error", async 
   assert.ok(Math.abs(web.mean_error_cm - native.mean_error_cm) <= 1e-9, `${web.mean_error_cm} vs ${native.mean_error_cm}`);
   assert.ok(Math.abs(web.max_error_cm - native.max_error_cm) <= 1e-9);
   const shown = await page.textContent('[data-metric="mean_error_cm"][data-controller="qpso-mpc"]');
-  assert.equal(shown, native.mean_error_cm.toFixed(4));
+  // Three significant figures (one controller: nothing to tell apart below that).
+  assert.equal(shown, String(Number(native.mean_error_cm.toPrecision(3))));
   const digest = await page.evaluate(() => window.cdcr.runs[0].digest);
   assert.equal(digest, native.digest);
   assert.deepEqual(errors, []);
@@ -199,7 +199,7 @@ test("a Share URL opened in a fresh page shows identical metrics", async () => {
   const expected = await tracking(first.page);
   await first.page.click("#share");
   const url = await first.page.inputValue("#share-url");
-  assert.match(url, /\?v=1&task=cardioid&controller=qpso-mpc&plant=lab&seed=3.*&compare=mpc$/);
+  assert.match(url, /\?v=2&task=cardioid&controller=qpso-mpc&plant=lab&seed=3.*&compare=mpc$/);
   await first.close();
 
   const second = await open(url.slice(url.indexOf("?")));

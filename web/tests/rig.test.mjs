@@ -12,7 +12,7 @@ import { existsSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import { fileURLToPath } from "node:url";
-import { chromium } from "playwright-core";
+import { launchChromium } from "./chromium.mjs";
 import { serve } from "./serve.mjs";
 
 const repo = fileURLToPath(new URL("../..", import.meta.url));
@@ -58,10 +58,7 @@ before(async () => {
   if (skip) return;
   dir = mkdtempSync(join(tmpdir(), "cdcr-rig-test-"));
   bridge = await startBridge("127.0.0.1:0");
-  browser = await chromium.launch({
-    executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
-    args: ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"],
-  });
+  browser = await launchChromium();
 });
 
 after(async () => {
@@ -238,6 +235,8 @@ test("a run too slow for the bridge's machine is refused, and the panel says wha
   for (const box of await page.locator("#controllers input[type=checkbox]").all()) {
     if ((await box.getAttribute("value") === "qpso-nmpc") !== await box.isChecked()) await box.click();
   }
+  // The advanced parameters are folded by group: unfold them to fill them.
+  await page.evaluate(() => { for (const d of document.querySelectorAll("details.group")) d.open = true; });
   await page.fill("#particles", "250");
   await page.fill("#iterations", "400");
   await page.fill("#period", "0.01");

@@ -25,7 +25,7 @@ use core::fmt::Write as _;
 use serde_json::{Map, Number, Value};
 
 use crate::cost::Bounds;
-use crate::experiment::{CONFIG_VERSION, ConfigError, ControllerSpec, ExperimentConfig};
+use crate::experiment::{CONFIG_VERSION, ConfigError, ControllerSpec, ExperimentConfig, MAX_SEED};
 use crate::plant::PlantConfig;
 use crate::trajectory::Task;
 
@@ -48,8 +48,9 @@ pub enum ShareError {
     Bad(String),
     /// The version is missing or not one this build reads.
     #[error(
-        "unsupported shared-experiment version {found:?}: this build reads v=1 (the first \
-         defaults, until December 2026) and v={expected}"
+        "unsupported shared-experiment version {}: this build reads v=1 (the first \
+         defaults, until December 2026) and v={expected}",
+        found.as_deref().map_or_else(|| "(none given)".to_owned(), |v| format!("'{v}'"))
     )]
     Version {
         /// The version found.
@@ -62,11 +63,25 @@ pub enum ShareError {
     Config(#[from] ConfigError),
 }
 
-/// Name of a plant preset whose configuration equals `plant`, if any.
-fn preset_name(plant: &PlantConfig) -> Option<&'static str> {
-    ["ideal", "lab"]
-        .into_iter()
-        .find(|name| PlantConfig::preset(name).as_ref() == Some(plant))
+/// The plant preset a configuration's plant is written relative to: the preset equal to it,
+/// else a preset with the same estimator kind (so an edited `lab-ekf` is written as changes to
+/// `lab-ekf`, never to `lab` with the fusion filter's fields left over), else `lab`. Every name
+/// in [`PlantConfig::PRESETS`] is considered.
+fn preset_name(plant: &PlantConfig) -> &'static str {
+    let presets = || {
+        PlantConfig::PRESETS
+            .into_iter()
+            .filter_map(|name| PlantConfig::preset(name).map(|preset| (name, preset)))
+    };
+    presets()
+        .find(|(_, preset)| preset == plant)
+        .or_else(|| {
+            presets().find(|(_, preset)| {
+                core::mem::discriminant(&preset.estimator)
+                    == core::mem::discriminant(&plant.estimator)
+            })
+        })
+        .map_or("lab", |(name, _)| name)
 }
 
 /// The versions of the defaults a link may name.
@@ -104,7 +119,7 @@ fn base(
 /// Encodes `config` as a URL query (without the leading `?`).
 #[must_use]
 pub fn to_query(config: &ExperimentConfig) -> String {
-    let plant = preset_name(&config.plant).unwrap_or("lab");
+    let plant = preset_name(&config.plant);
     let task = config.task.name();
     let controller = config.controller.name();
     let mut out = format!(
@@ -355,6 +370,19 @@ pub fn from_query(text: &str) -> Result<ExperimentConfig, ShareError> {
         }
         set(&mut json, &path, value, key)?;
     }
+    // Seeds above 2^53 - 1 are refused here with the digits as given (the configuration's own
+    // check would show them rounded through f64).
+    for name in ["seed", "plant_seed", "swarm_seed"] {
+        if let Some(seed) = json
+            .get(name)
+            .and_then(Value::as_u64)
+            .filter(|&s| s > MAX_SEED)
+        {
+            return Err(ShareError::Bad(format!(
+                "{name} {seed} is above 2^53 - 1 = {MAX_SEED}, the largest seed a link holds exactly"
+            )));
+        }
+    }
     let text = serde_json::to_string(&json).map_err(|e| ShareError::Bad(e.to_string()))?;
     Ok(ExperimentConfig::from_json(&text)?)
 }
@@ -400,7 +428,7 @@ mod tests {
         let mut all = Vec::new();
         for task in Task::BUILT_IN {
             for name in ControllerSpec::NAMES {
-                for plant in ["ideal", "lab"] {
+                for plant in PlantConfig::PRESETS {
                     let controller = ControllerSpec::from_name(name).expect("known");
                     let plant = PlantConfig::preset(plant).expect("known");
                     all.push(ExperimentConfig::paper(
@@ -422,6 +450,51 @@ mod tests {
             assert!(query.len() < 200, "{query}");
             assert!(query.contains(&format!("task={}", config.task.name())));
             assert_eq!(from_query(&query).expect("decodes"), config, "{query}");
+        }
+    }
+
+    #[test]
+    fn every_preset_is_written_by_its_own_name() {
+        for config in every_builtin() {
+            let query = to_query(&config);
+            let name = PlantConfig::PRESETS
+                .into_iter()
+                .find(|n| PlantConfig::preset(n).as_ref() == Some(&config.plant))
+                .expect("a preset");
+            assert!(query.contains(&format!("&plant={name}&")), "{query}");
+            // Nothing of the plant differs from its own preset.
+            assert!(!query.contains("plant."), "{query}");
+        }
+    }
+
+    #[test]
+    fn an_edited_lab_ekf_plant_travels_as_changes_to_lab_ekf() {
+        let mut config = ExperimentConfig::paper(
+            Task::from_name("circle").expect("known"),
+            ControllerSpec::from_name("mpc").expect("known"),
+            PlantConfig::lab_ekf(),
+            4,
+        );
+        config.plant.cable.backlash = 0.25;
+        let query = to_query(&config);
+        assert!(query.contains("plant=lab-ekf"), "{query}");
+        assert!(!query.contains("estimator"), "{query}");
+        assert_eq!(from_query(&query).expect("decodes"), config, "{query}");
+    }
+
+    #[test]
+    fn version_1_links_keep_their_meaning_for_every_preset() {
+        for name in PlantConfig::PRESETS {
+            let query = format!("v=1&task=circle&controller=mpc&plant={name}&seed=1");
+            let decoded = from_query(&query).expect("decodes");
+            assert_eq!(
+                Some(decoded.plant),
+                PlantConfig::preset_of(name, 1),
+                "{query}"
+            );
+            if let ControllerSpec::Linear(c) = &decoded.controller {
+                assert_eq!(c.bounds, Bounds::box_v1(), "{query}");
+            }
         }
     }
 
@@ -482,6 +555,28 @@ mod tests {
             let error = from_query(query).expect_err(query).to_string();
             assert!(error.contains(needle), "{query}: {error}");
         }
+        // A seed above 2^53 - 1 is named as given, not rounded.
+        for key in ["seed", "plant_seed", "swarm_seed"] {
+            let query = format!("v=2&task=circle&{key}=9007199254740993");
+            let error = from_query(&query).expect_err(&query).to_string();
+            assert!(
+                error.contains(&format!("{key} 9007199254740993 is above")),
+                "{error}"
+            );
+        }
+        // Plain text, no Rust debug formatting.
+        let error = from_query("v=99&task=circle")
+            .expect_err("v=99")
+            .to_string();
+        assert!(
+            error.contains("version '99'") && !error.contains("Some("),
+            "{error}"
+        );
+        let error = from_query("task=circle").expect_err("no v").to_string();
+        assert!(
+            error.contains("(none given)") && !error.contains("None"),
+            "{error}"
+        );
         let long = format!("{good}&{}", "x=1&".repeat(5000));
         assert!(matches!(from_query(&long), Err(ShareError::TooLong(_))));
     }

@@ -22,6 +22,43 @@ fn clock() -> f64 {
     START.with(|start| start.elapsed().as_secs_f64())
 }
 
+/// The names of the built-in tasks, in the core's order (`Task::BUILT_IN`).
+#[wasm_bindgen(js_name = taskNames)]
+#[must_use]
+pub fn task_names() -> Vec<String> {
+    Task::BUILT_IN.iter().map(|t| t.name().to_owned()).collect()
+}
+
+/// The names of the controllers the core knows (`ControllerSpec::NAMES`).
+#[wasm_bindgen(js_name = controllerNames)]
+#[must_use]
+pub fn controller_names() -> Vec<String> {
+    ControllerSpec::NAMES
+        .iter()
+        .map(|&n| n.to_owned())
+        .collect()
+}
+
+/// The names of the plant presets the core knows (`PlantConfig::PRESETS`).
+#[wasm_bindgen(js_name = plantPresets)]
+#[must_use]
+pub fn plant_presets() -> Vec<String> {
+    PlantConfig::PRESETS.iter().map(|&n| n.to_owned()).collect()
+}
+
+/// The name of the controller of a JSON configuration (one of [`controller_names`]).
+///
+/// # Errors
+/// An invalid configuration.
+#[wasm_bindgen(js_name = controllerOf)]
+pub fn controller_of(json: &str) -> Result<String, JsError> {
+    Ok(ExperimentConfig::from_json(json)
+        .map_err(js)?
+        .controller
+        .name()
+        .to_owned())
+}
+
 /// The configuration of the paper's setting for a task, controller and plant preset, as JSON.
 ///
 /// # Errors

@@ -7,7 +7,10 @@
 use wasm_bindgen_test::wasm_bindgen_test as test;
 wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
 
-use cdcr_wasm::{JsExperiment, config_to_query, paper_config, query_to_config, tip_position_js};
+use cdcr_wasm::{
+    JsExperiment, config_to_query, controller_names, controller_of, paper_config, plant_presets,
+    query_to_config, task_names, tip_position_js,
+};
 
 const GOLDEN: &str = include_str!("../../cdcr-core/tests/golden/digests.txt");
 
@@ -58,7 +61,7 @@ fn urls_round_trip_and_replay_the_same_run() {
         .expect("known names");
     let query = config_to_query(&json).map_err(|_| ()).expect("encodes");
     assert!(
-        query.starts_with("v=1&task=spiral&controller=mpc&plant=lab&seed=7"),
+        query.starts_with("v=2&task=spiral&controller=mpc&plant=lab&seed=7"),
         "{query}"
     );
     assert_eq!(
@@ -129,4 +132,35 @@ fn traced_steps_show_the_swarm_and_replay_the_same_run() {
     let mut exact = JsExperiment::new(&json).map_err(|_| ()).expect("valid");
     let none = exact.step_traced().map_err(|_| ()).expect("steps");
     assert_eq!((none.particles(), none.generations()), (0, 0));
+}
+
+#[test]
+fn the_core_lists_its_tasks_controllers_and_presets() {
+    assert_eq!(
+        task_names(),
+        ["setpoint", "circle", "cardioid", "polyline", "spiral"]
+    );
+    assert_eq!(
+        controller_names(),
+        ["qpso-mpc", "pso-mpc", "mpc", "qpso-nmpc"]
+    );
+    assert_eq!(plant_presets(), ["ideal", "lab", "lab-ekf"]);
+    for plant in plant_presets() {
+        for controller in controller_names() {
+            let json = paper_config("circle", &controller, &plant, 0)
+                .map_err(|_| ())
+                .expect("known names");
+            assert_eq!(
+                controller_of(&json).map_err(|_| ()).expect("valid"),
+                controller
+            );
+            // Every preset's link opens (lab-ekf was written as changes to lab).
+            let query = config_to_query(&json).map_err(|_| ()).expect("encodes");
+            assert!(query.contains(&format!("plant={plant}&")), "{query}");
+            assert_eq!(
+                query_to_config(&query).map_err(|_| ()).expect("decodes"),
+                json
+            );
+        }
+    }
 }
