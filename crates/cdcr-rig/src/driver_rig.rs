@@ -1058,7 +1058,15 @@ impl Rig for DriverRig {
                 break;
             }
         }
+        // The error to report: a device fault detected during the enable (e.g. a drive that
+        // fell silent, whose fault stop then preempted the others' enables) names the cause;
+        // else a drive's own failure (a timeout, an alarm) before one that was only preempted.
+        let fault = self.faults.first().map(|f| RigError::State {
+            device: f.device.clone(),
+            what: format!("a fault during enable: {}", f.detail),
+        });
         let mut first = None;
+        let mut preempted = None;
         for i in 0..self.servos.len() {
             let result = match self.tracks[i].enable_result.take() {
                 Some(r) => r,
@@ -1070,11 +1078,18 @@ impl Rig for DriverRig {
                 }),
             };
             self.tracks[i].enable_op = None;
-            if let Err(e) = result {
-                first.get_or_insert(e);
+            match result {
+                Err(e @ RigError::Preempted { .. }) => {
+                    preempted.get_or_insert(e);
+                }
+                Err(e) => {
+                    first.get_or_insert(e);
+                }
+                Ok(()) => {}
             }
         }
-        if let Some(e) = first {
+        if let Some(e) = first.or(preempted) {
+            let e = fault.unwrap_or(e);
             // Leave nothing enabled that the caller believes stopped.
             let now = self.now();
             self.begin_stop(StopCause::Estop, StopLevel::Disable, now);
