@@ -7,13 +7,12 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use common::{Client, TOKEN};
+use common::Client;
+use common::daemon::BridgeProcess;
 use serde_json::json;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
@@ -24,32 +23,10 @@ const TRIALS: usize = 20;
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_fresh_client_estops_through_a_slowloris_under_ulimit_1024() {
     let dir = tempfile::tempdir().unwrap();
-    let mut child = Command::new("bash")
-        .arg("-c")
-        .arg(r#"ulimit -n 1024 && exec "$0" "$@""#)
-        .arg(env!("CARGO_BIN_EXE_cdcr-bridge"))
-        .args(["--bind", "127.0.0.1:0", "--web-dir"])
-        .arg(dir.path().join("no-page"))
-        .arg("--db")
-        .arg(dir.path().join("runs.sqlite"))
-        .env("CDCR_BRIDGE_TOKEN", TOKEN)
-        .env("RUST_LOG", "error")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut stdout = BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    stdout.read_line(&mut line).unwrap();
-    std::thread::spawn(move || for _ in stdout.lines() {});
-    let addr: std::net::SocketAddr = line
-        .split("http://")
-        .nth(1)
-        .and_then(|rest| rest.split('/').next())
-        .unwrap()
-        .parse()
-        .unwrap();
-    let limits = std::fs::read_to_string(format!("/proc/{}/limits", child.id())).unwrap();
+    // Killed when dropped.
+    let bridge = BridgeProcess::start_limited(dir.path(), &[], Some(1024));
+    let addr: std::net::SocketAddr = bridge.addr.parse().unwrap();
+    let limits = std::fs::read_to_string(format!("/proc/{}/limits", bridge.child.id())).unwrap();
     let open_files = limits
         .lines()
         .find(|l| l.starts_with("Max open files"))
@@ -139,6 +116,4 @@ async fn a_fresh_client_estops_through_a_slowloris_under_ulimit_1024() {
     for a in attackers {
         a.abort();
     }
-    let _ = child.kill();
-    let _ = child.wait();
 }

@@ -231,7 +231,22 @@ pub struct BridgeProcess {
 impl BridgeProcess {
     /// Starts it and reads its address off its first line.
     pub fn start(dir: &Path, args: &[std::ffi::OsString]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_cdcr-bridge"))
+        Self::start_limited(dir, args, None)
+    }
+
+    /// Starts it under an open-file limit (`ulimit -n`), if given.
+    pub fn start_limited(dir: &Path, args: &[std::ffi::OsString], open_files: Option<u32>) -> Self {
+        let mut command = match open_files {
+            Some(limit) => {
+                let mut c = Command::new("bash");
+                c.arg("-c")
+                    .arg(format!(r#"ulimit -n {limit} && exec "$0" "$@""#))
+                    .arg(env!("CARGO_BIN_EXE_cdcr-bridge"));
+                c
+            }
+            None => Command::new(env!("CARGO_BIN_EXE_cdcr-bridge")),
+        };
+        let mut child = command
             .args(["--bind", "127.0.0.1:0", "--web-dir"])
             .arg(dir.join("no-page"))
             .arg("--db")

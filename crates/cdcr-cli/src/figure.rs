@@ -211,20 +211,7 @@ fn formats(names: &[String]) -> Result<Vec<Format>, Failure> {
 /// The configuration the flags describe, before its controller is replaced, and the plant's
 /// name for the file names.
 fn base_config(args: &FigureArgs) -> Result<(ExperimentConfig, String), Failure> {
-    let mut config = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| Failure::input(format!("cannot read {}: {e}", path.display())))?;
-            ExperimentConfig::from_json(&text)
-                .map_err(|e| Failure::input(format!("{}: {e}", path.display())))?
-        }
-        None => ExperimentConfig::paper(
-            Task::Circle,
-            controller("qpso-mpc")?,
-            PlantConfig::ideal(),
-            0,
-        ),
-    };
+    let mut config = crate::run::config_file_or_default(args.config.as_deref())?;
     if let Some(name) = &args.task {
         config.task = task(name)?;
         config.period = config.task.paper_period();

@@ -19,6 +19,7 @@ mod bench;
 mod figure;
 mod kinematics;
 mod paper;
+mod parallel;
 mod run;
 mod set;
 mod sweep;

@@ -84,21 +84,30 @@ pub fn plant(name: &str) -> Result<PlantConfig, Failure> {
 }
 
 /// The configuration the flags describe.
-pub fn config(args: &RunArgs) -> Result<ExperimentConfig, Failure> {
-    let mut config = match &args.config {
+/// The configuration of `path` (JSON, as `--print-config` prints it), or the default the flags
+/// start from: the circle, QPSO-MPC, the ideal plant, seed 0.
+///
+/// # Errors
+/// A file that cannot be read or is not a valid configuration (exit code 2).
+pub fn config_file_or_default(path: Option<&std::path::Path>) -> Result<ExperimentConfig, Failure> {
+    match path {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .map_err(|e| Failure::input(format!("cannot read {}: {e}", path.display())))?;
             ExperimentConfig::from_json(&text)
-                .map_err(|e| Failure::input(format!("{}: {e}", path.display())))?
+                .map_err(|e| Failure::input(format!("{}: {e}", path.display())))
         }
-        None => ExperimentConfig::paper(
+        None => Ok(ExperimentConfig::paper(
             Task::Circle,
             controller("qpso-mpc")?,
             PlantConfig::ideal(),
             0,
-        ),
-    };
+        )),
+    }
+}
+
+pub fn config(args: &RunArgs) -> Result<ExperimentConfig, Failure> {
+    let mut config = config_file_or_default(args.config.as_deref())?;
     if let Some(name) = &args.task {
         config.task = task(name)?;
         config.period = config.task.paper_period();

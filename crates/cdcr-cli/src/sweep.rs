@@ -10,15 +10,10 @@
 
 use std::fmt::{self, Write as _};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use cdcr_core::experiment::{self, ExperimentConfig, Metrics, RunLog};
-use cdcr_core::plant::PlantConfig;
-use cdcr_core::trajectory::Task;
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::de::{IgnoredAny, MapAccess, Visitor};
 use serde::{Deserialize, Deserializer, Serialize};
 use serde_json::{Map, Value};
@@ -199,20 +194,7 @@ pub fn sweep(args: &SweepArgs) -> Result<String, Failure> {
 }
 
 fn base_config(args: &GridArgs) -> Result<ExperimentConfig, Failure> {
-    let config = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| Failure::input(format!("cannot read {}: {e}", path.display())))?;
-            ExperimentConfig::from_json(&text)
-                .map_err(|e| Failure::input(format!("{}: {e}", path.display())))?
-        }
-        None => ExperimentConfig::paper(
-            Task::Circle,
-            crate::run::controller("qpso-mpc")?,
-            PlantConfig::ideal(),
-            0,
-        ),
-    };
+    let config = crate::run::config_file_or_default(args.config.as_deref())?;
     let mut flags = Vec::new();
     for (name, value) in [
         ("task", &args.task),
@@ -581,38 +563,7 @@ fn run_grid(args: &GridArgs) -> Result<String, Failure> {
 /// Runs every job on `threads` workers (default one per core), in any order, each result in
 /// its job's place.
 fn run_parallel(jobs: &[Job], threads: Option<usize>) -> Vec<Outcome> {
-    let threads = threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
-        .clamp(1, 64);
-    let progress = ProgressBar::new(jobs.len() as u64);
-    progress.set_style(
-        ProgressStyle::with_template("{elapsed:>4} [{bar:40}] {pos}/{len} runs {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Outcome>>> = Mutex::new(vec![None; jobs.len()]);
-    std::thread::scope(|scope| {
-        for _ in 0..threads {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(job) = jobs.get(i) else {
-                        break;
-                    };
-                    let outcome = run_one(&job.config);
-                    if let Ok(mut r) = results.lock() {
-                        r[i] = Some(outcome);
-                    }
-                    progress.inc(1);
-                }
-            });
-        }
-    });
-    progress.finish_and_clear();
-    results
-        .into_inner()
-        .unwrap_or_default()
+    crate::parallel::run_all(jobs, threads, |job| run_one(&job.config))
         .into_iter()
         .map(|o| o.unwrap_or_else(|| Err("the run did not finish (a worker panicked)".into())))
         .collect()
@@ -1001,9 +952,9 @@ mod tests {
     #[test]
     fn metric_names_keep_the_run_order_and_set_timings_apart() {
         let config = ExperimentConfig::paper(
-            Task::Circle,
+            cdcr_core::trajectory::Task::Circle,
             ControllerSpec::from_name("mpc").expect("mpc"),
-            PlantConfig::ideal(),
+            cdcr_core::plant::PlantConfig::ideal(),
             0,
         );
         let MetricNames {

@@ -1,14 +1,11 @@
 //! `cdcr table`: the paper's Table 2 and circle simulation, reproduced over several seeds.
 
 use std::fmt::Write as _;
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use cdcr_core::experiment::{self, ControllerSpec, ExperimentConfig, Metrics};
 use cdcr_core::model::ControlReading;
 use cdcr_core::trajectory::Task;
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::Failure;
 use crate::paper;
@@ -222,41 +219,11 @@ pub fn table(args: &TableArgs) -> Result<String, Failure> {
     }
     let overrides = crate::set::parse_all(&args.set)?;
     crate::set::apply_to_all(jobs.iter_mut().map(|(_, _, config)| config), &overrides)?;
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
-        .clamp(1, 64);
-    let progress = ProgressBar::new(jobs.len() as u64);
-    progress.set_style(
-        ProgressStyle::with_template("{elapsed:>4} [{bar:40}] {pos}/{len} runs {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<Metrics, String>>>> = Mutex::new(vec![None; jobs.len()]);
-    std::thread::scope(|scope| {
-        for _ in 0..threads {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some((_, _, config)) = jobs.get(i) else {
-                        break;
-                    };
-                    let outcome = experiment::run(config, &mut wall_clock())
-                        .map(|(_, m)| m)
-                        .map_err(|e| e.to_string());
-                    if let Ok(mut r) = results.lock() {
-                        r[i] = Some(outcome);
-                    }
-                    progress.inc(1);
-                }
-            });
-        }
+    let results = crate::parallel::run_all(&jobs, args.threads, |(_, _, config)| {
+        experiment::run(config, &mut wall_clock())
+            .map(|(_, m)| m)
+            .map_err(|e| e.to_string())
     });
-    progress.finish_and_clear();
-    let results = results
-        .into_inner()
-        .map_err(|_| Failure::runtime("a worker thread panicked"))?;
 
     // metrics[c][t] = one Metrics per seed.
     let mut metrics: Vec<Vec<Vec<Metrics>>> =
