@@ -74,12 +74,13 @@ fn protocol_name(servo: ServoProtocol) -> &'static str {
 }
 
 async fn setup(servo: ServoProtocol, adjust: impl FnOnce(&mut BridgeConfig)) -> Setup {
-    setup_with(servo, &[], adjust).await
+    setup_with(servo, &[], |_| {}, adjust).await
 }
 
 async fn setup_with(
     servo: ServoProtocol,
     daemon_args: &[&str],
+    rig: impl FnOnce(&mut RigConfig),
     adjust: impl FnOnce(&mut BridgeConfig),
 ) -> Setup {
     let mut args = vec![
@@ -92,10 +93,11 @@ async fn setup_with(
     ];
     args.extend_from_slice(daemon_args);
     let daemon = Daemon::start(&args);
-    let rig_config = RigConfig {
+    let mut rig_config = RigConfig {
         servo,
         ..RigConfig::default()
     };
+    rig(&mut rig_config);
     let rig = open(
         &format!("socketcand:{}:can0,can1", daemon.addr),
         &rig_config,
@@ -358,6 +360,74 @@ async fn drive_silenced(servo: ServoProtocol, mode: Mode) -> Outcome {
     Ok(figures)
 }
 
+/// Servo 2 falls silent and comes back, three times: while it is silent the reset is refused
+/// and names it; once it is back (a CiA 402 drive then reports the host heartbeat it missed,
+/// EMCY 0x8130, before the reset) the reset enables every drive again.
+async fn drive_restored(servo: ServoProtocol, rig: fn(&mut RigConfig)) -> Outcome {
+    let mut s = setup_with(servo, &[], rig, |_| {}).await;
+    let mut figures = String::new();
+    let mut outcome = Ok(());
+    for round in 1..=3 {
+        outcome = restore_round(&mut s, round, &mut figures).await;
+        if outcome.is_err() {
+            break;
+        }
+    }
+    s.finish().await;
+    outcome.map(|()| figures)
+}
+
+async fn restore_round(s: &mut Setup, round: usize, figures: &mut String) -> Result<(), String> {
+    // What the last round left queued (the EMCY that followed the restore) is not this fault.
+    s.operator.drain_for(Duration::from_millis(50)).await;
+    let injected = s.daemon.command("silence servo 2");
+    let fault = fault_event(&mut s.operator, injected, true, Duration::from_secs(3)).await?;
+    ensure!(
+        fault.kind == Some(FaultKind::Silent),
+        "round {round}: servo 2 silenced, reported as {:?}",
+        fault.kind
+    );
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let reply = s.operator.request(json!({"type": "reset_estop"})).await;
+    let ServerMessage::Error { reason, .. } = &reply else {
+        return Err(format!(
+            "round {round}: the reset with servo 2 silent: {reply:?}"
+        ));
+    };
+    ensure!(
+        reason.contains('2'),
+        "round {round}: the refusal does not name servo 2: {reason}"
+    );
+    let restored = s.daemon.command("restore servo 2");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let reply = s.operator.request(json!({"type": "reset_estop"})).await;
+    ensure!(
+        matches!(reply, ServerMessage::Ack { .. }),
+        "round {round}: the reset after servo 2 came back: {reply:?}\n{}",
+        s.daemon
+            .lines_since(Instant::now() - Duration::from_secs(3))
+            .iter()
+            .map(|l| l.text.as_str())
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+    let until = Instant::now() + Duration::from_secs(3);
+    while !s.daemon.all_enabled() && Instant::now() < until {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    ensure!(
+        s.daemon.all_enabled(),
+        "round {round}: not every drive enabled after the reset"
+    );
+    let _ = write!(
+        figures,
+        "{}round {round}: every drive enabled {:.0} ms after servo 2 came back (500 ms of it waiting)",
+        if round == 1 { "" } else { "; " },
+        (unix_now() - restored) * 1e3
+    );
+    Ok(())
+}
+
 /// The MTi goes silent during a run (the lab estimator fuses it, so it is supervised).
 async fn imu_silenced() -> Outcome {
     let mut s = setup(ServoProtocol::Cia402, |_| {}).await;
@@ -500,6 +570,7 @@ async fn drive_without_velocity() -> Outcome {
     let mut s = setup_with(
         ServoProtocol::Cia402,
         &["--cia402-without", "0x606c"],
+        |_| {},
         |_| {},
     )
     .await;
@@ -675,6 +746,24 @@ fn main() -> ExitCode {
         }),
         ("sca drive silenced mid-run", || {
             Box::pin(drive_silenced(ServoProtocol::Sca, Mode::Run))
+        }),
+        ("cia402 drive silenced and restored, reset", || {
+            Box::pin(drive_restored(ServoProtocol::Cia402, |_| {}))
+        }),
+        (
+            "cia402 drive silenced and restored, reset, 600 ms timeouts",
+            || {
+                Box::pin(drive_restored(ServoProtocol::Cia402, |r| {
+                    // The Rig panel's test (web/tests/rig.test.mjs) runs with these.
+                    r.cia402.heartbeat_timeout_ms = 600;
+                    r.cia402.consumer_time_ms = 600;
+                    r.imu.silence_limit_ms = 600;
+                    r.socketcand_extra_timeout_ms = 100;
+                }))
+            },
+        ),
+        ("sca drive silenced and restored, reset", || {
+            Box::pin(drive_restored(ServoProtocol::Sca, |_| {}))
         }),
         ("imu silenced mid-run", || Box::pin(imu_silenced())),
         ("cia402 emergency mid-run", || {

@@ -70,7 +70,13 @@ after(async () => {
 
 const rigState = () => page.evaluate(() => {
   const r = window.cdcrRig;
-  return { connection: r.connection, role: r.role, estop: r.estop, mode: r.mode, tip: r.tip, run: r.run && { id: r.run.id, k: r.run.k, points: r.run.points, predicted: !!r.run.predicted } };
+  return {
+    connection: r.connection, role: r.role, estop: r.estop, mode: r.mode, tip: r.tip,
+    run: r.run && { id: r.run.id, k: r.run.k, points: r.run.points, predicted: !!r.run.predicted },
+    // Why the e-stop latched, and the errors shown: for a failure's message.
+    why: document.getElementById("rig-estop-reason")?.textContent,
+    errors: r.errors?.slice(-3).map((e) => e.message),
+  };
 });
 
 // What a separate client sees on the bridge: the hello and the next telemetry.
@@ -173,7 +179,7 @@ test("with the token: take control, run on the rig, measured against predicted",
   const first = (await rigState()).tip;
   await page.waitForTimeout(1200);
   const later = await rigState();
-  assert.equal(later.mode, "experiment");
+  assert.equal(later.mode, "experiment", JSON.stringify({ why: later.why, errors: later.errors }));
   const moved = Math.hypot(...later.tip.map((v, i) => v - first[i]));
   assert.ok(moved > 0.2, `the rig's tip moved ${moved} cm in 1.2 s`);
   // The browser's prediction of the same configuration arrives, and the plot has both.

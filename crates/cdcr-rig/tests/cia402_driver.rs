@@ -11,7 +11,9 @@ use cdcr_rig::bus::{CanBus, VirtualBus, VirtualEndpoint};
 use cdcr_rig::error::RigError;
 use cdcr_rig::frame::CanFrame;
 use cdcr_rig::servo::Actuator;
-use cdcr_rig::servo::cia402::{Cia402Config, Cia402Servo, DriveState, SdoValue, VelocityUnit};
+use cdcr_rig::servo::cia402::{
+    Cia402Config, Cia402Servo, DriveState, NmtCommand, SdoValue, VelocityUnit,
+};
 use cdcr_rig::sim::cia402_drive::SimCia402Drive;
 use cdcr_rig::sim::{SimNode, SimServo};
 
@@ -369,6 +371,54 @@ fn enable_resets_a_fault_by_itself() {
     // Both EMCYs (the fault and its reset) were taken in during enable.
     assert_eq!(rig.servo.last_emergency().map(|e| e.code), Some(0x0000));
     rig.tick_and_poll().unwrap();
+}
+
+/// A drive cut off from the host notices the missing host heartbeat (0x8130) and goes to
+/// FAULT, but in NMT STOPPED it may not send the EMCY: it sends it when the next enable takes
+/// it to pre-operational. That emergency is the fault the enable's reset clears, not a new one.
+#[test]
+fn an_emergency_held_back_until_enable_is_cleared_by_the_enable() {
+    let mut rig = Rig::new(config());
+    rig.servo.enable().unwrap();
+    rig.tick_and_poll().unwrap();
+    rig.servo.nmt(NmtCommand::Stop).unwrap();
+    rig.tick_and_poll().unwrap();
+    rig.drive().raise_fault(0x8130);
+    rig.tick_and_poll().unwrap();
+    assert_eq!(rig.drive().state(), DriveState::Fault);
+    assert_eq!(
+        rig.servo.last_emergency(),
+        None,
+        "an EMCY left the STOPPED drive"
+    );
+
+    rig.servo.enable().unwrap();
+    assert_eq!(rig.drive().state(), DriveState::OperationEnabled);
+    assert_eq!(rig.servo.last_emergency().map(|e| e.code), Some(0x0000));
+    rig.tick_and_poll().unwrap();
+    let notes = rig.servo.notes();
+    assert!(
+        notes
+            .iter()
+            .any(|n| n.contains("0x8130") && n.contains("cleared")),
+        "{notes:?}"
+    );
+}
+
+/// An emergency during enable from a drive that is not in FAULT (a warning) is a fault: no
+/// reset clears it.
+#[test]
+fn an_emergency_during_enable_without_a_fault_is_reported() {
+    let mut rig = Rig::new(config());
+    rig.servo.enable().unwrap();
+    rig.tick_and_poll().unwrap();
+    // Device temperature warning, waiting when the enable starts.
+    rig.bus.inject(f(0x081, &[0x10, 0x42, 0x09, 0, 0, 0, 0, 0]));
+    let err = rig.servo.enable().unwrap_err();
+    assert!(
+        matches!(&err, RigError::Emergency { code: 0x4210, .. }),
+        "{err}"
+    );
 }
 
 #[test]

@@ -64,6 +64,12 @@ impl<B: CanBus> Cia402Servo<B> {
         self.drive.nmt_state()
     }
 
+    /// What the latest enable found that a user should know (see [`ServoDriver::notes`]).
+    #[must_use]
+    pub fn notes(&self) -> Vec<String> {
+        crate::servo::ServoDriver::notes(&self.drive)
+    }
+
     /// The latest emergency message from the drive (including "error reset" ones).
     #[must_use]
     pub fn last_emergency(&self) -> Option<Emergency> {
@@ -220,10 +226,17 @@ impl<B: CanBus> Actuator for Cia402Servo<B> {
     }
 
     fn enable(&mut self) -> Result<(), RigError> {
-        self.op(ServoOp::Enable)?;
-        // A fault the enable reset is no news for the next poll.
+        // What happened before this enable is over with it; an emergency that the enable's
+        // fault reset cleared is a note of the drive's, not a fault (see `Cia402Drive`).
         self.faults.clear();
-        Ok(())
+        self.op(ServoOp::Enable)?;
+        match self.faults.pop_front() {
+            Some(fault) => {
+                self.faults.clear();
+                Err(fault)
+            }
+            None => Ok(()),
+        }
     }
 
     fn set_target(&mut self, turns: f64) -> Result<(), RigError> {

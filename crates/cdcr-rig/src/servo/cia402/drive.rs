@@ -25,7 +25,11 @@
 //!   a heartbeat showing STOPPED, at once if the drive has no heartbeat).
 //! - Supervision: a boot-up after enable, an NMT STOPPED the host did not ask for, an emergency
 //!   (other than "no error"), and a heartbeat overdue by `heartbeat_timeout_ms` are
-//!   [`Cia402Event::Fault`]s.
+//!   [`Cia402Event::Fault`]s. During enable, an emergency that comes before the drive is seen
+//!   out of FAULT tells of the fault the enable's reset clears (a drive cut off from the host
+//!   sends its heartbeat loss, 0x8130, when the enable takes it out of NMT STOPPED): once the
+//!   reset clears it, it is a note; if the drive was not in FAULT, or the enable ends first, it
+//!   is a fault.
 
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -278,6 +282,13 @@ struct Job {
     /// Waiting for a heartbeat showing STOPPED until then.
     stopped_by: Option<Time>,
     internal: bool,
+    /// An enable that has not yet seen the drive out of FAULT: an emergency now tells of the
+    /// fault its fault reset is about to clear (a drive that was cut off sends the heartbeat
+    /// loss it noticed, 0x8130, when NMT lets it), so it waits in `deferred`.
+    clearing: bool,
+    /// The latest such emergency: dropped (with a note) once the fault reset clears it; a
+    /// fault if the drive turns out not to be in FAULT, or the enable ends first.
+    deferred: Option<Emergency>,
 }
 
 struct Pending {
@@ -457,7 +468,7 @@ impl Cia402Drive {
         let running = if preempts {
             // A stop (or an enable) goes first: whatever ran or waited ends now.
             self.pending = None;
-            self.job.take().map(|job| (job.id, job.internal))
+            self.end_job().map(|job| (job.id, job.internal))
         } else {
             None
         };
@@ -714,6 +725,8 @@ impl Cia402Drive {
             paused_until: None,
             stopped_by: None,
             internal,
+            clearing: matches!(work, Work::Op(ServoOp::Enable)),
+            deferred: None,
         });
     }
 
@@ -939,7 +952,10 @@ impl Cia402Drive {
             }
             Branch::MarkConfigured => self.configured = true,
             Branch::Walk => self.walk(state, sw)?,
-            Branch::FaultResetDone => self.alarms = 0,
+            Branch::FaultResetDone => {
+                self.alarms = 0;
+                self.cleared_by_reset();
+            }
             Branch::ReadFault => {
                 if state.is_some_and(DriveState::is_fault) {
                     self.fail_with_fault()?;
@@ -1044,6 +1060,13 @@ impl Cia402Drive {
         let job = self.job_mut()?;
         job.walk_steps += 1;
         let steps = job.walk_steps;
+        if job.clearing && !matches!(state, Some(S::Fault | S::FaultReactionActive)) {
+            // Not in FAULT: what the drive reported is not one a reset clears.
+            job.clearing = false;
+            if let Some(emcy) = job.deferred.take() {
+                self.emergency_fault(emcy);
+            }
+        }
         let Some(state) = state else {
             return Err(self.state_error(state_name(sw)));
         };
@@ -1122,7 +1145,7 @@ impl Cia402Drive {
     }
 
     fn finish(&mut self, now: Time) {
-        let Some(job) = self.job.take() else {
+        let Some(job) = self.end_job() else {
             return;
         };
         let s = job.scratch;
@@ -1174,9 +1197,18 @@ impl Cia402Drive {
         }
     }
 
+    /// Takes the job that ends; an emergency it held back is a fault now.
+    fn end_job(&mut self) -> Option<Job> {
+        let mut job = self.job.take()?;
+        if let Some(emcy) = job.deferred.take() {
+            self.emergency_fault(emcy);
+        }
+        Some(job)
+    }
+
     fn fail(&mut self, error: RigError) {
         self.pending = None;
-        if let Some(job) = self.job.take()
+        if let Some(job) = self.end_job()
             && !job.internal
         {
             self.push_event(Cia402Event::Done {
@@ -1217,12 +1249,39 @@ impl Cia402Drive {
             self.alarms = 0;
         } else {
             self.alarms = emcy.code;
-            self.push_event(Cia402Event::Fault(RigError::Emergency {
-                device: self.name.clone(),
-                code: emcy.code,
-                register: emcy.register,
-                text: emcy.text().to_string(),
-            }));
+            match self.job.as_mut() {
+                Some(job) if job.clearing => job.deferred = Some(emcy),
+                _ => self.emergency_fault(emcy),
+            }
+        }
+    }
+
+    fn emergency_fault(&mut self, emcy: Emergency) {
+        self.push_event(Cia402Event::Fault(RigError::Emergency {
+            device: self.name.clone(),
+            code: emcy.code,
+            register: emcy.register,
+            text: emcy.text().to_string(),
+        }));
+    }
+
+    /// The enable's fault reset cleared what the drive reported before it.
+    fn cleared_by_reset(&mut self) {
+        let Some(job) = self.job.as_mut() else {
+            return;
+        };
+        job.clearing = false;
+        if let Some(emcy) = job.deferred.take() {
+            let note = format!(
+                "{}: emergency {:#06x} ({}) reported before the enable's fault reset, which \
+                 cleared it",
+                self.name,
+                emcy.code,
+                emcy.text()
+            );
+            if !self.notes.contains(&note) {
+                self.notes.push(note);
+            }
         }
     }
 
