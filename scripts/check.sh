@@ -33,4 +33,7 @@ done
 step "the teaching page end to end in Chromium (builds the bundle)"
 bash scripts/test-web.sh
 
+step "the main job, scripts/run.sh: the tables, then the page served by cdcr-bridge until Ctrl-C"
+bash scripts/test-run.sh
+
 step "all checks passed"

@@ -52,7 +52,7 @@ script_reason() {
     case "$1" in
     scripts/test.sh) echo "run by CI itself (set-up, then scripts/check.sh, which runs this test)" ;;
     scripts/check.sh) echo "run by CI itself (it runs this test)" ;;
-    scripts/run.sh) echo "the main job: set-up, the bundle, Table 2 on the lab robot over 10 seeds" ;;
+    scripts/run.sh) echo "the main job: set-up, the bundle, Table 2 on the lab robot over 10 seeds, then (without --no-serve) the page served until Ctrl-C; scripts/test-run.sh runs it with one seed" ;;
     scripts/setup.sh) echo "installs packages (apt-get, cargo install); run by test.sh and run.sh" ;;
     scripts/serve-web.sh) echo "a server, but it first builds the bundle and runs npm ci (minutes); its page server, web/tests/serve.mjs, serves every test of test-web.sh" ;;
     scripts/wasm-bundle.sh) echo "a WebAssembly build (minutes); check.sh runs it through test-web.sh" ;;

@@ -2,8 +2,9 @@
 // loads from web/index.html (stylesheets, scripts, the import map, ES module imports static
 // and dynamic, `new URL("…", import.meta.url)` for workers and the wasm binary, CSS `url()`),
 // so that the bridge serves exactly those and nothing else under web/ (no package.json, no
-// node_modules beyond the modules the page imports, no READMEs). Run by scripts/wasm-bundle.sh
-// after the bundle is built; the page's own changes keep the list right by themselves.
+// node_modules — the import map points at web/dist/ — no READMEs). Run by web/build.mjs (from
+// scripts/wasm-bundle.sh) once the bundle and dist/ are built; the page's own changes keep the
+// list right by themselves.
 //
 //   node scripts/web-manifest.mjs [WEB_DIR]      # default: web
 import { readFileSync, writeFileSync, existsSync, statSync } from "node:fs";

@@ -1277,9 +1277,13 @@ impl ControlLoop {
     fn controlled_stop(&mut self, reason: &str, status: &str) {
         let was_moving = !matches!(self.activity, Activity::Idle);
         let result = self.rig.stop();
-        self.end_run(status);
-        if was_moving || reason == "command" {
+        let announce = was_moving || reason == "command";
+        // Logged before the run ends, so the row belongs to the run it stopped.
+        if announce {
             self.runlog.event("stop", reason);
+        }
+        self.end_run(status);
+        if announce {
             self.emit(Event::Stopped {
                 reason: reason.to_owned(),
             });
@@ -1304,12 +1308,13 @@ impl ControlLoop {
         };
         self.shared.set_estop_reason(Some(why));
         self.refuse_pending(ControlError::EstopLatched(reason.to_owned()));
-        self.end_run("estopped");
         let detail = match &result {
             Ok(()) => format!("{reason} (client {by:?}), stops sent in {latency:.0} µs"),
             Err(e) => format!("{reason} (client {by:?}): an actuator did not answer: {e}"),
         };
+        // Logged before the run ends, so the row belongs to the run it stopped.
         self.runlog.event("estop", detail);
+        self.end_run("estopped");
         self.emit(Event::Estop {
             by,
             latency_us: latency,

@@ -1,6 +1,6 @@
 //! The HTTP side: axum serves the built page, `/ws` (the protocol), `/runs` and
-//! `/runs/{id}.csv`; the hub keeps the clients, the lease and the fan-out of telemetry and
-//! events.
+//! `/runs/{id}.json`, `.csv` and `.mcap`; the hub keeps the clients, the lease and the fan-out of
+//! telemetry and events.
 //!
 //! Each connection has a reader (this module's `connection`) and a writer task. The writer
 //! sends the connection's replies and events from a bounded queue first, then telemetry from a
@@ -1023,7 +1023,11 @@ impl PageFiles {
 }
 
 /// Serves one file of the page (`/` is `index.html`), or 404 for anything the manifest does
-/// not list.
+/// not list. A browser that accepts brotli or gzip gets the copy the page's build wrote beside
+/// the file (`web/build.mjs`: `main.js.br`, `main.js.gz`), unless that copy is older than the
+/// file (a source edited since goes out as it is). `Cache-Control: no-cache` with the file's
+/// `Last-Modified` lets the browser keep what it fetched and reuse it after a 304: the worker's
+/// request for the wasm right after the page's costs no body.
 async fn page_file(files: Arc<PageFiles>, request: Request) -> Response {
     let path = request.uri().path().trim_start_matches('/');
     let file = if path.is_empty() { "index.html" } else { path };
@@ -1031,10 +1035,41 @@ async fn page_file(files: Arc<PageFiles>, request: Request) -> Response {
         return (StatusCode::NOT_FOUND, "not a file of the page").into_response();
     }
     let full = files.dir.join(file);
-    match tower::ServiceExt::oneshot(tower_http::services::ServeFile::new(full), request).await {
+    let mut serve = tower_http::services::ServeFile::new(&full);
+    if let Ok(modified) = tokio::fs::metadata(&full).await.and_then(|m| m.modified()) {
+        if fresh_copy(&full, "br", modified).await {
+            serve = serve.precompressed_br();
+        }
+        if fresh_copy(&full, "gz", modified).await {
+            serve = serve.precompressed_gzip();
+        }
+    }
+    let mut response = match tower::ServiceExt::oneshot(serve, request).await {
         Ok(response) => response.map(axum::body::Body::new),
         Err(e) => match e {},
-    }
+    };
+    let headers = response.headers_mut();
+    headers.insert(
+        header::CACHE_CONTROL,
+        axum::http::HeaderValue::from_static("no-cache"),
+    );
+    headers.insert(
+        header::VARY,
+        axum::http::HeaderValue::from_static("accept-encoding"),
+    );
+    response
+}
+
+/// Whether the compressed copy `file.ext` exists and is not older than `file`, last modified
+/// at `modified`.
+async fn fresh_copy(file: &std::path::Path, ext: &str, modified: std::time::SystemTime) -> bool {
+    let mut copy = file.as_os_str().to_owned();
+    copy.push(".");
+    copy.push(ext);
+    tokio::fs::metadata(copy)
+        .await
+        .and_then(|m| m.modified())
+        .is_ok_and(|t| t >= modified)
 }
 
 /// The query parameters the guard reads: the class code and the operator token.
@@ -1233,7 +1268,8 @@ async fn runs(State(hub): State<Arc<Hub>>) -> Response {
     }
 }
 
-/// `/runs/{id}.json` (the run and its configuration) and `/runs/{id}.csv` (its samples).
+/// `/runs/{id}.json` (the run and its configuration), `/runs/{id}.csv` (its samples) and
+/// `/runs/{id}.mcap` (the run as MCAP).
 async fn run_file(State(hub): State<Arc<Hub>>, Path(file): Path<String>) -> Response {
     let no_run = |id: i64| (StatusCode::NOT_FOUND, format!("no run {id}")).into_response();
     let parsed = file
@@ -1260,11 +1296,36 @@ async fn run_file(State(hub): State<Arc<Hub>>, Path(file): Path<String>) -> Resp
             Ok(None) => no_run(id),
             Err(response) => response,
         },
+        Some((id, "mcap")) => run_mcap(&hub, id).await,
         _ => (
             StatusCode::NOT_FOUND,
-            "a run is /runs/{id}.json (its summary and configuration) or /runs/{id}.csv (its samples)",
+            "a run is /runs/{id}.json (its summary and configuration), /runs/{id}.csv (its \
+             samples) or /runs/{id}.mcap (the run for Foxglove)",
         )
             .into_response(),
+    }
+}
+
+/// `/runs/{id}.mcap`: the run as MCAP (crates/cdcr-mcap), its samples and events from the run
+/// log and beside them the core's simulation of its configuration; made off the async threads.
+async fn run_mcap(hub: &Hub, id: i64) -> Response {
+    let db = hub.db.clone();
+    let made = tokio::task::spawn_blocking(move || cdcr_mcap::runlog::export(&db, id, true)).await;
+    match made {
+        Ok(Ok(Some(bytes))) => (
+            [
+                (header::CONTENT_TYPE, "application/octet-stream".to_owned()),
+                (
+                    header::CONTENT_DISPOSITION,
+                    format!("attachment; filename=\"cdcr-run-{id}.mcap\""),
+                ),
+            ],
+            bytes,
+        )
+            .into_response(),
+        Ok(Ok(None)) => (StatusCode::NOT_FOUND, format!("no run {id}")).into_response(),
+        Ok(Err(e)) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
+        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
     }
 }
 

@@ -4,11 +4,14 @@ import init, { configToQuery, queryToConfig, paperConfig, controllerOf } from ".
 import { TASKS, CONTROLLERS, PLANTS, PARAMS, EXTRA, loadNames, applyParams, paramsOf, extrasOf, checkParam, checkWork } from "./config.js";
 import { RobotView } from "./scene.js";
 import { Plots } from "./plots.js";
-import { initRig } from "./rig.js";
+import { initRig, withCode } from "./rig.js";
 import { SwarmView } from "./swarm.js";
+import { worker, workerReady, wasmModule } from "./boot.js";
+import { LESSONS, lessonOf, lessonLink } from "./lessons.js";
+import { parseLog, periodOf, listRuns, fetchRun } from "./recorded.js";
 
 const $ = (id) => document.getElementById(id);
-const COLORS = { "qpso-mpc": "#1f77b4", "pso-mpc": "#d62728", mpc: "#2ca02c", "qpso-nmpc": "#9467bd" };
+const COLORS = { "qpso-mpc": "#1f77b4", "pso-mpc": "#d62728", mpc: "#2ca02c", "qpso-nmpc": "#9467bd", recorded: "#ff7f0e" };
 const SWARMS = ["qpso-mpc", "pso-mpc", "qpso-nmpc"]; // the controllers that optimise with a swarm
 const METRICS = ["mean_error_cm", "std_error_cm", "max_error_cm", "response_time_s", "solver_time_median_us"];
 const MAX_SEED = 2n ** 53n - 1n; // the largest seed a JavaScript number holds exactly
@@ -26,8 +29,14 @@ const page = {
   runId: 0, // the experiment the worker's messages must belong to (stale ones are dropped)
   timerResolutionUs: null, // the clock's resolution, µs (solver times are rounded to it)
   clicks: [], // performance.now() of handled clicks (responsiveness test)
-  view: null, // the RobotView and the SwarmView (for the tests and for profiling)
+  lesson: null, // the lesson open: {id, variant}
+  recorded: null, // a recorded run replayed: {run, label, text}; page.runs[0] while it is
+  view: null, // the RobotView, the SwarmView and the Plots (for the tests and for profiling)
   swarm: null,
+  plots: null,
+  exploring: false, // the run in flight was started by an edit in explore mode
+  explored: [], // explore mode: {edit, drawn} (performance.now()) of each edit's redraw (measure.mjs)
+
 };
 window.cdcr = page;
 
@@ -266,10 +275,6 @@ function setForm(config, controllers) {
 
 // ---- the worker ------------------------------------------------------------------------
 
-const worker = new Worker(new URL("./worker.js", import.meta.url), { type: "module" });
-const workerReady = new Promise((resolve) => {
-  worker.addEventListener("message", ({ data }) => { if (data.type === "ready") resolve(); });
-});
 const csvWaiters = new Map();
 
 worker.onmessage = ({ data }) => {
@@ -279,12 +284,17 @@ worker.onmessage = ({ data }) => {
     case "progress":
       $("progress").max = data.total || 1;
       $("progress").value = data.done;
-      $("status").textContent = `${data.done} / ${data.total} steps`;
-      view.showStates(data.states);
+      $("status").textContent = `${page.recorded ? "predicting: " : ""}${data.done} / ${data.total} steps`;
+      if (!page.recorded) view.showStates(data.states);
       break;
     case "result":
-      page.runs = data.runs;
+      // A recorded run goes first, its prediction after it.
+      page.runs = page.recorded ? [page.recorded.run, ...data.runs] : data.runs;
       showResults();
+      if (page.exploring && page.editAt !== null) {
+        page.explored.push({ edit: page.editAt, drawn: performance.now() });
+        page.editAt = null;
+      }
       setState(data.runs.every((r) => r.finished) ? "done" : "paused");
       $("status").textContent = page.state === "done" ? `done: ${data.total} steps` : `paused at ${data.done} / ${data.total}`;
       break;
@@ -303,21 +313,28 @@ worker.onmessage = ({ data }) => {
 };
 
 // Starts the form's experiment in the worker (paused: only prepare it, for the step button).
-function start(paused = false) {
+// An edit in explore mode (`explore`: the edit's performance.now()) supersedes the run in
+// flight and keeps the last results on screen until the new ones replace them.
+function start(paused = false, explore = null) {
   const experiment = experimentConfigs();
   if (!experiment) return false;
   showAlert("");
   showRunProblems([]);
   stopReplay();
+  page.recorded = null;
+  page.exploring = explore !== null;
+  page.editAt = explore;
   page.controllers = experiment.controllers;
   page.configs = experiment.configs;
-  page.runs = [];
+  if (!page.exploring) page.runs = [];
   const colors = page.controllers.map((c) => COLORS[c]);
   view.setRobots(colors);
-  view.setTraces([], colors);
+  if (!page.exploring) {
+    view.setTraces([], colors);
+    plots.clear();
+    $("metrics").tBodies[0].replaceChildren();
+  }
   swarm.setControllers(page.controllers.filter((c) => SWARMS.includes(c)), COLORS, experiment.configs[0].period);
-  plots.clear();
-  $("metrics").tBodies[0].replaceChildren();
   $("legend").innerHTML = page.controllers.map((c, i) => `<span><i style="background:${COLORS[c]}"></i>${c}${i ? " (ghost)" : ""}</span>`).join("");
   page.runId++;
   worker.postMessage({
@@ -375,11 +392,12 @@ function showResults() {
   const colors = page.runs.map((r) => COLORS[r.controller]);
   // The metrics table, one row per controller, as the command line prints it.
   const cells = Object.fromEntries(METRICS.map((m) => [m, formatColumn(page.runs.map((r) => r.metrics[m]), m)]));
-  const rows = page.runs.map(({ controller, metrics }, row) => {
+  const rows = page.runs.map(({ controller, label, metrics }, row) => {
     const tr = document.createElement("tr");
     const name = document.createElement("th");
     name.scope = "row";
-    name.innerHTML = `<span class="swatch" style="background:${COLORS[controller]}"></span>${controller}`;
+    name.innerHTML = `<span class="swatch" style="background:${COLORS[controller]}"></span>`;
+    name.append(label ?? controller);
     tr.append(name);
     for (const m of METRICS) {
       const td = document.createElement("td");
@@ -400,9 +418,11 @@ function showResults() {
   $("replay-pos").value = String(Math.max(0, steps - 1));
   view.showStep(page.runs, steps - 1);
   $("export-controller").replaceChildren(...page.runs.map((r) => new Option(r.controller, r.controller)));
-  if (page.state === "running") startReplay();
+  if (page.state === "running" && !page.exploring) startReplay();
   // The swarm of the step shown: the replay's first, or (paused) the last step taken.
-  swarm.follow(replay ? replay.from : steps - 1, page.state !== "running");
+  // (In explore mode the first step's: the last would have the worker run the whole
+  // experiment again before it can take the next edit.)
+  swarm.follow(page.exploring ? 0 : replay ? replay.from : steps - 1, page.state !== "running");
 }
 
 // ---- replay at 60 fps --------------------------------------------------------------------
@@ -478,6 +498,77 @@ function compareList(text, first) {
   return out;
 }
 
+// ---- lessons -------------------------------------------------------------------------------
+
+function buildLessons() {
+  $("lesson-list").replaceChildren(...LESSONS.map((lesson) => {
+    const li = document.createElement("li");
+    const a = document.createElement("a");
+    a.href = lessonLink(lesson);
+    a.textContent = lesson.title;
+    a.dataset.lesson = lesson.id;
+    li.append(a);
+    return li;
+  }));
+  // A lesson's links open it here (the address bar shows the link to share).
+  document.addEventListener("click", (e) => {
+    const a = e.target.closest?.("a[href^='?lesson=']");
+    if (!a || e.button !== 0 || e.ctrlKey || e.metaKey || e.shiftKey) return;
+    e.preventDefault();
+    try {
+      const opened = lessonOf(a.getAttribute("href"));
+      history.pushState(null, "", a.getAttribute("href"));
+      runLesson(opened);
+    } catch (error) {
+      showAlert(String(error.message ?? error));
+    }
+  });
+}
+
+// Sets the page up for a lesson's variant: the form as the variant says (the paper's
+// experiment with the variant's parameters), the lesson's groups of controls open and the
+// others folded, explore mode as the lesson wants, and the lesson's text beside Run.
+function openLesson({ lesson, variant, k }) {
+  const config = JSON.parse(paperConfig(variant.task, variant.controllers[0], variant.plant, 0n));
+  const params = paramsOf(config);
+  for (const [key, value] of Object.entries(variant.params)) {
+    // `name_times`: the paper's value of `name` times this.
+    if (key.endsWith("_times")) params[key.slice(0, -"_times".length)] *= value;
+    else params[key] = value;
+  }
+  applyParams(config, params);
+  setForm(config, variant.controllers);
+  $("plant").value = variant.plant;
+  page.basePlant = variant.plant;
+  tickOrder.splice(0, tickOrder.length, ...variant.controllers);
+  page.shared = null;
+  page.base = null;
+  for (const group of document.querySelectorAll("details.group")) group.open = lesson.groups.includes(group.id);
+  $("explore").checked = Boolean(lesson.explore);
+  $("lesson").hidden = false;
+  $("lesson").dataset.lesson = lesson.id;
+  $("lesson").dataset.variant = String(k);
+  $("lesson-title").textContent = lesson.title;
+  $("lesson-text").textContent = lesson.text.replace(/\s+/g, " ").trim();
+  $("lesson-variants").replaceChildren(...lesson.variants.flatMap((v, i) => {
+    const a = document.createElement("a");
+    a.href = lessonLink(lesson, i);
+    a.textContent = v.label;
+    if (i === k) a.setAttribute("aria-current", "page");
+    return i ? [" · ", a] : [a];
+  }));
+  $("lesson-menu").open = false;
+  page.lesson = { id: lesson.id, variant: k };
+}
+
+// Opens a lesson's variant and runs it (the swarm lesson: prepares it and takes one step).
+function runLesson(opened) {
+  openLesson(opened);
+  if (opened.lesson.step) {
+    if (start(true)) worker.postMessage({ type: "step", count: 1 });
+  } else start(false);
+}
+
 // Restores an experiment from the page's URL query; returns whether one was restored.
 function restoreFromUrl() {
   const query = location.search.slice(1);
@@ -516,11 +607,30 @@ function download(name, href) {
 let csvId = 0;
 async function exportCsv() {
   const controller = $("export-controller").value;
+  if (controller === "recorded" && page.recorded) {
+    const url = URL.createObjectURL(new Blob([page.recorded.text], { type: "text/csv" }));
+    download(`cdcr-${page.recorded.label.replace(/[^\w-]+/g, "-")}.csv`, url);
+    setTimeout(() => URL.revokeObjectURL(url), 1000);
+    return;
+  }
   const id = ++csvId;
   const text = await new Promise((resolve) => { csvWaiters.set(id, resolve); worker.postMessage({ type: "csv", controller, id }); });
   const url = URL.createObjectURL(new Blob([text], { type: "text/csv" }));
   download(`cdcr-${page.configs[0].task.kind}-${controller}.csv`, url);
   setTimeout(() => URL.revokeObjectURL(url), 1000);
+}
+
+// Explore mode: an edit re-runs the experiment once the edit's events are all handled (a
+// plant change loads its preset on "change", after "input"); edits within one task are one run.
+let exploreTimer = null;
+function exploreSoon() {
+  if (!$("explore").checked || page.state === "loading") return;
+  const edit = performance.now();
+  clearTimeout(exploreTimer);
+  exploreTimer = setTimeout(() => {
+    exploreTimer = null;
+    start(false, edit);
+  }, 0);
 }
 
 // Stops and forgets the experiment in flight (its late messages are dropped: a new run id).
@@ -540,22 +650,111 @@ function resetRun(status) {
   setState("idle");
 }
 
+// ---- recorded runs ---------------------------------------------------------------------------
+
+// Replays a recorded log (`parseLog`'s) in the 3D view, the plots and the table, beside the
+// prediction of its configuration when it has one (a rig run's, from the bridge): the worker
+// simulates that configuration, and the recorded run is drawn first (solid), the prediction
+// as its ghost.
+function openRecorded({ log, config, label, text }) {
+  resetRun(`opened ${label}`);
+  showAlert("");
+  page.recorded = {
+    run: { controller: "recorded", label, metrics: log.metrics, columns: log.columns, reference: log.reference, finished: true, digest: null },
+    label,
+    text,
+  };
+  if (!config) {
+    page.controllers = [];
+    page.configs = [{ period: periodOf(log.columns), task: { kind: "recorded" } }];
+    page.runs = [page.recorded.run];
+    view.setRobots([COLORS.recorded]);
+    legend([["recorded", label]]);
+    showResults();
+    setState("done");
+    $("status").textContent = `${label}: ${log.columns.time.length} samples (no configuration to predict it from)`;
+    return;
+  }
+  const json = JSON.stringify(config);
+  const controller = controllerOf(json);
+  page.controllers = [controller];
+  page.configs = [config];
+  view.setRobots([COLORS.recorded, COLORS[controller]]);
+  legend([["recorded", label], [controller, `predicted: ${controller} (ghost)`]]);
+  swarm.setControllers(SWARMS.includes(controller) ? [controller] : [], COLORS, config.period);
+  page.runId++;
+  worker.postMessage({ type: "start", run: page.runId, paused: false, runs: [{ controller, json }] });
+  setState("running");
+}
+
+// The legend under the view: [colour key, text] per robot (the text as text, never HTML).
+function legend(items) {
+  $("legend").replaceChildren(...items.map(([key, text]) => {
+    const span = document.createElement("span");
+    const swatch = document.createElement("i");
+    swatch.style.background = COLORS[key];
+    span.append(swatch, text);
+    return span;
+  }));
+}
+
+// Reads a dropped or chosen CSV file and replays it.
+async function openFile(file) {
+  try {
+    const text = await file.text();
+    openRecorded({ log: parseLog(text), config: null, label: `recorded: ${file.name}`, text });
+  } catch (e) {
+    showAlert(`${file.name} could not be replayed: ${e.message ?? e}`);
+  }
+}
+
+// The bridge's recorded runs in the chooser (hidden when the page is not served by a bridge);
+// returns whether the page is served by one.
+async function refreshRecorded() {
+  const runs = await listRuns((path) => withCode(path));
+  const bridge = runs !== null;
+  $("recorded-runs-label").hidden = !bridge;
+  $("open-recorded").hidden = !bridge;
+  if (!bridge) return false;
+  $("open-recorded").disabled = !runs.length;
+  const chosen = $("recorded-runs").value;
+  $("recorded-runs").replaceChildren(...(runs.length
+    ? runs.map((r) => new Option(`${r.id}: ${r.task}, ${r.controller}, ${r.status}, ${r.samples} samples`, String(r.id), false, String(r.id) === chosen))
+    : [new Option("no recorded runs yet", "", true, true)]));
+  return true;
+}
+
+async function openBridgeRun() {
+  const id = Number($("recorded-runs").value);
+  if (!Number.isInteger(id)) return;
+  try {
+    const { detail, log, text } = await fetchRun((path) => withCode(path), id);
+    openRecorded({ log, config: detail.config, label: `rig run ${id} (${detail.status})`, text });
+  } catch (e) {
+    showAlert(`Rig run ${id} could not be replayed: ${e.message ?? e}`);
+  }
+}
+
 // ---- start-up ------------------------------------------------------------------------------
 
 let view, plots, swarm;
 
 async function main() {
-  await init();
+  performance.mark("cdcr:main");
+  await init({ module_or_path: await wasmModule });
+  performance.mark("cdcr:core");
   loadNames();
   page.timerResolutionUs = timerResolution();
   buildForm();
   view = new RobotView($("view"));
   page.view = view;
+  performance.mark("cdcr:view");
   view.warmUp(CONTROLLERS.map((c) => COLORS[c]));
   swarm = new SwarmView($("swarm"), $("swarm-status"), $("swarm-controller"), $("swarm-zoom"),
     (controller, step, id) => worker.postMessage({ type: "swarm", controller, step, id }));
   page.swarm = swarm;
   plots = new Plots({ error: $("plot-error"), theta: $("plot-theta"), alpha: $("plot-alpha"), cables: $("plot-cables"), solver: $("plot-solver") });
+  page.plots = plots;
 
   for (const box of document.querySelectorAll("input[name=controller]")) {
     if (box.checked) tickOrder.push(box.value);
@@ -588,6 +787,9 @@ async function main() {
       if (page.state === "running" || page.state === "paused") resetRun(`the ${id} changed, so the run was stopped: press Run for the new one`);
     });
   }
+  // Registered after the form's own listeners: the edit is in the form when it runs.
+  $("form").addEventListener("input", exploreSoon);
+  $("explore").addEventListener("change", () => { if ($("explore").checked) exploreSoon(); });
   $("share").onclick = share;
   $("reset-view").onclick = () => view.resetView();
   $("drawing").value = view.drawing;
@@ -599,19 +801,42 @@ async function main() {
     swarm.follow(Number($("replay-pos").value), true);
   };
   $("export-csv").onclick = exportCsv;
+  $("recorded-file").onchange = () => { const f = $("recorded-file").files[0]; if (f) openFile(f); $("recorded-file").value = ""; };
+  $("open-recorded").onclick = openBridgeRun;
+  $("recorded-runs").addEventListener("focus", refreshRecorded);
+  const wrap = $("view").parentElement;
+  wrap.addEventListener("dragover", (e) => { e.preventDefault(); wrap.classList.add("dropping"); });
+  wrap.addEventListener("dragleave", () => wrap.classList.remove("dropping"));
+  wrap.addEventListener("drop", (e) => {
+    e.preventDefault();
+    wrap.classList.remove("dropping");
+    const f = e.dataTransfer?.files?.[0];
+    if (f) openFile(f);
+  });
   $("export-png").onclick = () => {
     const png = plots.png($("png-plot").value);
     if (png) download(`cdcr-${$("png-plot").value}.png`, png);
   };
 
   initRig({ view, experiment: () => experimentConfigs()?.configs[0] ?? null }).catch((e) => console.warn("rig panel:", e));
-  const restored = restoreFromUrl();
+  // On a bridge, the chooser follows the run log (a run on the rig adds one).
+  refreshRecorded().then((bridge) => { if (bridge) setInterval(refreshRecorded, 5000); });
+  buildLessons();
+  let lesson = null;
+  try {
+    lesson = lessonOf(location.search);
+  } catch (e) {
+    showAlert(`This lesson link could not be read (${e.message ?? e}); showing the default experiment instead.`);
+  }
+  const restored = !lesson && new URLSearchParams(location.search).get("lesson") === null && restoreFromUrl();
   if (restored) tickOrder.splice(0, tickOrder.length, ...page.sharedOrder);
+  if (lesson) openLesson(lesson);
   await workerReady;
   setState("idle");
   page.readyAt = performance.now(); // time to interactive, from navigation start (measure.mjs)
   $("status").textContent = "ready";
   if (restored) start(false);
+  if (lesson) runLesson(lesson);
 }
 
 main().catch((e) => {

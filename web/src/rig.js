@@ -7,11 +7,15 @@
 // Escape, for anyone) and resets the e-stop; it reconnects by itself with backoff. Below, what
 // the rig's devices are doing: each device's state and silence, why the e-stop is latched, how
 // the latest stop of the drives went (what each drive was sent, whether it confirmed), the
-// rig's start-up notes and the bus frames nobody claimed.
+// rig's start-up notes and the bus frames nobody claimed. And, once connected, the E-STOP bar
+// fixed to the bottom of the viewport (#rig-bar in index.html): the same E-STOP, the rig's mode,
+// who is operator and a banner when the e-stop is latched, a device or the rig is at fault, or
+// the connection is lost; wherever the visitor scrolls.
 //
 // State for the tests: window.cdcrRig.
 import uPlot from "uplot";
 import { addPanelRobot } from "./scene.js";
+import { experimentWorker } from "./boot.js";
 
 const PROTOCOL_VERSION = 1;
 const RIG_COLOR = "#ff7f0e"; // the rig, measured (none of the controllers' colours)
@@ -52,7 +56,7 @@ const classCode = (() => {
 })();
 
 // A bridge URL with the class code, if there is one.
-function withCode(path) {
+export function withCode(path) {
   const url = new URL(path, location.href);
   if (classCode) url.searchParams.set("code", classCode);
   return url;
@@ -79,6 +83,7 @@ const rig = {
   health: null, // telemetry's health: {devices, faults, stop, foreign_frames, malformed_frames}
   stopReport: null, // the latest stop of the drives: {report, current (the rig still reports it), atUnixS}
   reconnectInMs: null,
+  connectedOnce: false, // a hello was received: the E-STOP bar stays, through reconnections
   log: [], // events received, newest last (at most 50)
 };
 window.cdcrRig = rig;
@@ -219,7 +224,19 @@ function build(section) {
   };
   $("rig-reset").onclick = () => send("reset_estop");
   $("rig-estop").onclick = estop;
+  buildBar();
   draw();
+}
+
+// The E-STOP bar: its button is the panel's E-STOP. The page keeps its end clear of the bar:
+// --rig-bar-height (style.css) pads the body and the scroll-into-view margin.
+function buildBar() {
+  const bar = $("rig-bar");
+  if (!bar) return;
+  $("rig-bar-estop").onclick = estop;
+  const pad = () => document.documentElement.style.setProperty("--rig-bar-height", `${bar.offsetHeight}px`);
+  if (typeof ResizeObserver === "function") new ResizeObserver(pad).observe(bar);
+  bar.pad = pad;
 }
 
 // ---- the connection ------------------------------------------------------------------------
@@ -311,6 +328,7 @@ function receive(m) {
       if (!rig.estop) rig.estopInfo = null;
       rig.notes = Array.isArray(m.notes) ? m.notes : [];
       rig.connection = "connected";
+      rig.connectedOnce = true;
       alive();
       break;
     case "ack": {
@@ -476,7 +494,7 @@ async function fetchRunConfig(id) {
 }
 
 function makePredictor() {
-  const worker = new Worker(new URL("./worker.js", import.meta.url), { type: "module" });
+  const worker = experimentWorker();
   worker.onmessage = ({ data }) => {
     if (data.type === "result" && rig.run?.id === worker.runId) {
       const { columns } = data.runs[0];
@@ -545,6 +563,7 @@ function draw() {
   $("rig-estop-reason").hidden = !reason;
   drawStatus();
   drawHealth();
+  drawBar();
   drawRobots();
   if (performance.now() - lastPlot >= PLOT_MS) drawPlot();
   else queueDraw();
@@ -564,6 +583,55 @@ function drawStatus() {
   }
   if (rig.fault) text += `; fault: ${rig.fault}`;
   $("rig-status").textContent = text;
+}
+
+// What the E-STOP bar's banner says, and its kind (data-banner): the lost connection, the
+// latched e-stop and why, the devices at fault, the rig's last fault; "" when all is well.
+function barBanner() {
+  if (rig.connection !== "connected") {
+    return ["disconnected", "Not connected to the bridge: this page cannot e-stop the rig until it reconnects. Use the rig's hardware stop."];
+  }
+  if (rig.estop) {
+    const by = rig.estopInfo ? ` by ${rig.estopInfo.by != null ? `client ${rig.estopInfo.by}` : "the bridge"}` : "";
+    return ["estop", `E-STOP latched${rig.estopReason ? `: ${rig.estopReason}` : by}. The operator resets it in the Rig panel.`];
+  }
+  const devices = Array.isArray(rig.health?.devices) ? rig.health.devices : [];
+  const failing = devices.filter((d) => d.ok === false).map((d) => `${d.device}${d.fault ? ` (${d.fault})` : ""}`);
+  if (failing.length) return ["fault", `FAULT: ${failing.join("; ")}`];
+  if (rig.fault) return ["fault", `Fault: ${rig.fault}`];
+  return ["", ""];
+}
+
+// The E-STOP bar: shown from the first hello on (while reconnecting too, its E-STOP disabled
+// and the banner saying so), never from a static host.
+function drawBar() {
+  const bar = $("rig-bar");
+  if (!bar) return;
+  const shown = rig.connectedOnce && rig.connection !== "none";
+  if (bar.hidden === shown) {
+    bar.hidden = !shown;
+    bar.pad?.();
+  }
+  if (!shown) return;
+  const connected = rig.connection === "connected";
+  const operator = rig.operator === null || rig.operator === undefined ? "none" : rig.operator === rig.clientId ? "you" : "other";
+  if (bar.dataset.connection !== rig.connection) bar.dataset.connection = rig.connection;
+  if (bar.dataset.estop !== String(rig.estop)) bar.dataset.estop = String(rig.estop);
+  if (bar.dataset.operator !== operator) bar.dataset.operator = operator;
+  $("rig-bar-estop").disabled = !connected;
+  setText($("rig-bar-mode"), connected ? `mode: ${rig.mode ?? "—"}` : "disconnected");
+  setText($("rig-bar-operator"), connected
+    ? `operator: ${{ you: "you", other: `client ${rig.operator}`, none: "nobody" }[operator]}`
+    : "");
+  const [kind, text] = barBanner();
+  const banner = $("rig-bar-banner");
+  if (bar.dataset.banner !== kind) bar.dataset.banner = kind;
+  setText(banner, text);
+  if (banner.title !== text) banner.title = text;
+  if (banner.hidden !== !text) {
+    banner.hidden = !text;
+    bar.pad?.();
+  }
 }
 
 // Sets an element's text only when it changed (the panel redraws ten times a second).

@@ -1,5 +1,6 @@
 // The experiment worker: loads the WebAssembly core and steps one experiment per controller in
 // short time slices, so the page stays responsive. Messages in:
+//   {type: "module", module}   first: the core compiled by the page (boot.js), or null to load it
 //   {type: "start", run, runs: [{controller, json}], paused}   new experiments (replacing any);
 //                                                          `run` tags their progress, results
 //                                                          and errors, so the page drops stale ones
@@ -27,7 +28,12 @@ let generation = 0; // bumps on every start/reset so stale slices stop
 const tracers = new Map(); // controller → JsExperiment
 let liveSwarm = null; // {controller, id}: the request for a running experiment's next step
 
-const ready = init().then(() => postMessage({ type: "ready" }));
+// The core: the page's compiled module (boot.js) when it sends one, else fetched here.
+let given;
+const module = new Promise((resolve) => { given = resolve; });
+const ready = module
+  .then((m) => init(m ? { module_or_path: m } : undefined))
+  .then(() => postMessage({ type: "ready" }));
 
 // Yields to the event loop without the 4 ms clamp of nested timers.
 const channel = new MessageChannel();
@@ -135,6 +141,10 @@ function freeAll() {
 }
 
 onmessage = async ({ data }) => {
+  if (data.type === "module") {
+    given(data.module);
+    return;
+  }
   await ready;
   try {
     switch (data.type) {

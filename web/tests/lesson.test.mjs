@@ -30,7 +30,7 @@ async function open(query = "", viewport = DESKTOP, { unfold = false } = {}) {
   page.on("console", (m) => { if (m.type() === "error") errors.push(m.text()); });
   page.on("pageerror", (e) => errors.push(String(e)));
   await page.goto(server.url + query);
-  await page.waitForFunction(() => ["idle", "running", "done", "error"].includes(document.body.dataset.state), null, { timeout: 30_000 });
+  await page.waitForFunction(() => ["idle", "running", "paused", "done", "error"].includes(document.body.dataset.state), null, { timeout: 30_000 });
   if (unfold) await page.evaluate(() => { for (const d of document.querySelectorAll("details.group")) d.open = true; });
   return { page, errors, close: () => context.close() };
 }
@@ -283,6 +283,168 @@ test("switching task during a run stops it; the old run does not finish under th
 });
 
 // ---- numbers -----------------------------------------------------------------------------
+
+// ---- guided lessons -----------------------------------------------------------------------
+
+test("every lesson opens from its link: its text beside Run, its controls open and the rest folded, and it runs", async () => {
+  const { page: first, close: closeFirst } = await open();
+  const lessons = await first.evaluate(async () => (await import("./src/lessons.js")).LESSONS.map((l) => ({
+    id: l.id, title: l.title, groups: l.groups, step: !!l.step, explore: !!l.explore, variants: l.variants.length, controllers: l.variants[0].controllers,
+  })));
+  // The menu lists them all, each a shareable link.
+  const menu = await first.evaluate(() => [...document.querySelectorAll("#lesson-list a")].map((a) => a.getAttribute("href")));
+  assert.deepEqual(menu, lessons.map((l) => `?lesson=${l.id}`));
+  await closeFirst();
+  assert.ok(lessons.length >= 5);
+  for (const lesson of lessons) {
+    const { page, errors, close } = await open(`?lesson=${lesson.id}`);
+    await page.waitForFunction(() => ["running", "done", "paused"].includes(document.body.dataset.state), null, { timeout: 30_000 });
+    const shown = await page.evaluate(() => ({
+      hidden: document.getElementById("lesson").hidden,
+      title: document.getElementById("lesson-title").textContent,
+      text: document.getElementById("lesson-text").textContent,
+      open: [...document.querySelectorAll("details.group")].filter((d) => d.open).map((d) => d.id),
+      controllers: [...document.querySelectorAll("input[name=controller]:checked")].map((c) => c.value),
+      explore: document.getElementById("explore").checked,
+      variants: [...document.querySelectorAll("#lesson-variants a")].map((a) => a.getAttribute("href")),
+      current: document.querySelector("#lesson-variants a[aria-current=page]")?.getAttribute("href"),
+    }));
+    assert.equal(shown.hidden, false, lesson.id);
+    assert.equal(shown.title, lesson.title);
+    assert.ok(shown.text.length > 200, `${lesson.id}: a paragraph`);
+    assert.deepEqual(shown.open, lesson.groups, `${lesson.id}: the groups open`);
+    assert.deepEqual(shown.controllers.sort(), [...lesson.controllers].sort());
+    assert.equal(shown.explore, lesson.explore);
+    assert.equal(shown.variants.length, lesson.variants);
+    assert.equal(shown.current, `?lesson=${lesson.id}`);
+    if (lesson.step) {
+      // Prepared, one step taken: the swarm panel has that step's swarm.
+      await page.waitForFunction(() => document.body.dataset.state === "paused" && /paused at \d+ \//.test(document.getElementById("status").textContent), null, { timeout: 30_000 });
+      assert.match(await page.locator("#status").textContent(), /^paused at [1-9]\d* \//);
+    }
+    assert.deepEqual(errors, [], lesson.id);
+    await close();
+  }
+});
+
+test("a lesson's variants and the menu open without a reload; each variant's link gives its experiment", async () => {
+  const { page, errors, close } = await open();
+  await page.evaluate(() => { window.sameDocument = true; });
+  await page.click("#lesson-menu summary");
+  await page.click('#lesson-list a[data-lesson="tie"]');
+  await page.waitForFunction(() => document.getElementById("lesson").dataset.lesson === "tie");
+  assert.equal(new URL(page.url()).search, "?lesson=tie");
+  assert.equal(await page.inputValue("#control"), "1");
+  await page.click('#lesson-variants a[href="?lesson=tie&variant=1"]');
+  await page.waitForFunction(() => document.getElementById("lesson").dataset.variant === "1");
+  assert.equal(await page.inputValue("#control"), "2");
+  await page.click('#lesson-variants a[href="?lesson=tie&variant=3"]');
+  await page.waitForFunction(() => document.getElementById("lesson").dataset.variant === "3");
+  assert.deepEqual([await page.inputValue("#particles"), await page.inputValue("#iterations")], ["3", "3"]);
+  assert.equal(await page.evaluate(() => window.sameDocument), true, "the page was not reloaded");
+  await waitDone(page);
+  assert.deepEqual(await rows(page), ["qpso-mpc", "pso-mpc", "mpc"]);
+  // The weights lesson: explore mode on; C × 100 is the paper's C times 100.
+  const paperC = Number(await page.evaluate(async () => {
+    const { paperConfig } = await import("./pkg/cdcr_wasm.js");
+    return JSON.parse(paperConfig("circle", "qpso-mpc", "ideal", 0n)).controller.weights.increment[0];
+  }));
+  await page.goto(`${server.url}?lesson=weights&variant=1`);
+  await page.waitForFunction(() => document.body.dataset.state !== "loading", null, { timeout: 30_000 });
+  assert.equal(Number(await page.inputValue("#w_increment")), paperC * 100);
+  assert.equal(await page.isChecked("#explore"), true);
+  // The servo lesson's slow variant: 33.3 rpm at the output, on the lab robot.
+  await page.goto(`${server.url}?lesson=servo&variant=1`);
+  await page.waitForFunction(() => document.body.dataset.state !== "loading", null, { timeout: 30_000 });
+  assert.equal(await page.inputValue("#output_speed"), "33.3");
+  assert.equal(await page.inputValue("#plant"), "lab");
+  assert.equal(await page.inputValue("#task"), "spiral");
+  assert.deepEqual(errors, []);
+  await close();
+});
+
+test("an unknown lesson or variant says so and shows the default experiment", async () => {
+  for (const [query, said] of [["?lesson=nope", /no lesson 'nope'.*table2/], ["?lesson=tie&variant=9", /variants 0 to 3/]]) {
+    const { page, close } = await open(query);
+    assert.match(await page.locator("#alert").textContent(), said);
+    assert.equal(await page.locator("#lesson").isHidden(), true);
+    assert.equal(await page.inputValue("#task"), "circle");
+    await close();
+  }
+});
+
+test("explore mode: an edit re-runs the experiment and updates the metrics without Run; a run in flight is superseded", async () => {
+  const { page, errors, close } = await open();
+  const mean = () => page.evaluate(() => document.querySelector('#metrics td[data-metric="mean_error_cm"]')?.dataset.value ?? null);
+  await page.evaluate(() => { window.runPressed = 0; document.getElementById("run").addEventListener("click", () => window.runPressed++); });
+  await page.check("#explore");
+  await waitDone(page);
+  const first = { mean: await mean(), digest: (await digests(page))[0] };
+  assert.ok(first.mean !== null, "turning explore on ran the experiment");
+  // One edit: the metrics change, nobody pressed Run.
+  await page.evaluate(() => { document.getElementById("group-weights").open = true; });
+  await page.fill("#w_increment", "20");
+  await page.waitForFunction((d) => document.body.dataset.state === "done" && window.cdcr.runs[0]?.digest !== d, first.digest, { timeout: 30_000 });
+  const edited = { mean: await mean(), digest: (await digests(page))[0] };
+  assert.notEqual(edited.mean, first.mean);
+  // Three edits in a row: the runs in flight are superseded; what is shown is the last edit's.
+  for (const v of ["1", "3", "7"]) await page.fill("#w_angle", v);
+  await page.waitForFunction(() => document.body.dataset.state === "done", null, { timeout: 30_000 });
+  await page.waitForTimeout(300); // no late result of a superseded run replaces it
+  const last = (await digests(page))[0];
+  const shown = await mean();
+  // The same form with Run (explore off) gives the same run.
+  await page.uncheck("#explore");
+  await page.click("#run");
+  await page.waitForFunction(() => document.body.dataset.state === "running", null, { timeout: 10_000 }).catch(() => {});
+  await waitDone(page);
+  assert.equal((await digests(page))[0], last);
+  assert.equal(await mean(), shown);
+  const explored = await page.evaluate(() => window.cdcr.explored.length);
+  assert.ok(explored >= 3, `${explored} explore redraws`);
+  assert.equal(await page.evaluate(() => window.runPressed), 1, "Run pressed only for the check");
+  assert.deepEqual(errors, []);
+  await close();
+});
+
+test("a plot's axis is clipped to a robust range, with the values off it marked and counted", async () => {
+  const { page, errors, close } = await open();
+  const ranges = await page.evaluate(async () => {
+    const { robustRange } = await import("./src/plots.js");
+    const flat = Array.from({ length: 200 }, (_, i) => 100 + (i % 7));
+    return {
+      // A first step 250× the others: clipped above, never below zero.
+      spike: robustRange([25_000, ...flat]),
+      // Ordinary spread: left to uPlot.
+      plain: robustRange(flat),
+      // A smooth transient (a set-point's decay) is data, not an outlier.
+      decay: robustRange(Array.from({ length: 200 }, (_, i) => 10 * Math.exp(-i / 40))),
+    };
+  });
+  assert.equal(ranges.plain, null);
+  assert.equal(ranges.decay, null);
+  assert.ok(ranges.spike.max < 200 && ranges.spike.max >= 106 && ranges.spike.min >= 0, JSON.stringify(ranges.spike));
+  // A run whose solver time has a first-step spike: the solver plot's axis stops below it.
+  const drawn = await page.evaluate(() => {
+    const n = 120;
+    const col = (f) => Float64Array.from({ length: n }, (_, i) => f(i));
+    const columns = {
+      time: col((i) => i * 0.02), error: col((i) => 0.5 + 0.01 * (i % 5)), theta: col(() => 0.5), alpha: col(() => 0.1),
+      ref_theta: col(() => 0.5), ref_alpha: col(() => 0.1), dl1: col(() => 0), dl2: col(() => 0), dl3: col(() => 0), dl4: col(() => 0),
+      solver_time_us: col((i) => (i === 0 ? 27_000 : 60 + (i % 9))),
+    };
+    window.cdcr.plots.draw([{ controller: "qpso-mpc", columns }], ["#1f77b4"]);
+    const solver = window.cdcr.plots.plots.solver;
+    const note = document.querySelector("#plot-solver .plot-note");
+    return { max: solver.scales.y.max, note: note?.textContent, count: note?.dataset.outliers, errorNote: !!document.querySelector("#plot-error .plot-note") };
+  });
+  assert.ok(drawn.max < 100, `the solver axis goes to ${drawn.max} µs`);
+  assert.equal(drawn.count, "1");
+  assert.match(drawn.note, /1 value off the axis .*27,000 µs \(qpso-mpc, t = 0 s\)/);
+  assert.equal(drawn.errorNote, false, "the error plot had nothing to clip");
+  assert.deepEqual(errors, []);
+  await close();
+});
 
 test("errors to 3 significant figures (more only where controllers differ below that); solver times to the timer's resolution", async () => {
   const { page, close } = await open("?v=2&task=circle&controller=qpso-mpc&plant=ideal&seed=0&compare=pso-mpc,mpc");

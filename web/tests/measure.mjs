@@ -12,15 +12,36 @@
 // each figure as [min, median, max] per page. The machine's load average is printed beside the
 // figures, and (on Linux) the CPU time that all of Chromium's processes spent per frame, which
 // other load changes little.
+//
+// --cold instead measures the weight of a cold load: N loads (--runs, default 5) of the page as
+// it is ("after") and, alternately, as it was before it was made light ("before": index.html's
+// import map onto node_modules/'s unminified three and uPlot, every file served as it is, with
+// no compression and no cache headers: serve({ plain: true })), each in a fresh browser context
+// (an empty cache), until the page's readiness mark (window.cdcr.readyAt, Run enabled). For each
+// load: the bytes transferred (response headers and bodies as they came over the network, the
+// worker's requests included), the requests, how many times the wasm's body was sent and how
+// many of its requests were answered 304, and time to interactive; then per page the bytes and
+// time to interactive as median and p95 (nearest rank) with [min, max]. --throttle MBIT adds a
+// link of MBIT Mbit/s each way with 10 ms of latency (DevTools' network emulation, which holds
+// back the page's requests and, through Chromium's network service, its worker's).
 // `node web/tests/measure.mjs [--runs N] [--drawing 2d|webgl] [--uncapped] [screenshot.png]`
+// `node web/tests/measure.mjs --cold [--runs N] [--throttle MBIT]`
+// --explore instead measures explore mode: the latency from an edit of a weight to the redrawn
+// plots and table (explore-latency.mjs), 15 edits per experiment, as median and p95.
+// `node web/tests/measure.mjs --explore`
 import { readdirSync, readFileSync } from "node:fs";
 import { loadavg } from "node:os";
 import { launchChromium } from "./chromium.mjs";
 import { serve } from "./serve.mjs";
+import { exploreLatencies } from "./explore-latency.mjs";
 
 const args = process.argv.slice(2);
+const cold = args.includes("--cold");
+if (cold) args.splice(args.indexOf("--cold"), 1);
+const throttleAt = args.indexOf("--throttle");
+const throttleMbit = throttleAt >= 0 ? Number(args.splice(throttleAt, 2)[1]) : null;
 const runsAt = args.indexOf("--runs");
-const runs = runsAt >= 0 ? Number(args.splice(runsAt, 2)[1]) : 1;
+const runs = runsAt >= 0 ? Number(args.splice(runsAt, 2)[1]) : cold ? 5 : 1;
 // --uncapped: Chromium without its 60 Hz frame limit (--disable-frame-rate-limit), so that the
 // frame rate says how many frames a second the page could draw: its headroom over 60.
 const uncapped = args.includes("--uncapped");
@@ -173,6 +194,112 @@ async function measure(browser, server, drawing, last) {
   } finally {
     await context.close();
   }
+}
+
+// index.html as it was before the page was made light: [now, then].
+const BEFORE = [
+  ['href="./dist/uPlot.min.css"', 'href="./node_modules/uplot/dist/uPlot.min.css"'],
+  ['"three": "./dist/three.module.min.js"', '"three": "./node_modules/three/build/three.module.js"'],
+  ['"three/addons/": "./dist/three/addons/"', '"three/addons/": "./node_modules/three/examples/jsm/"'],
+  ['"uplot": "./dist/uPlot.esm.min.js"', '"uplot": "./node_modules/uplot/dist/uPlot.esm.js"'],
+];
+
+// One cold load from `server` (index.html rewritten to BEFORE if `before`), to the readiness mark.
+async function coldLoad(browser, server, before) {
+  const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
+  try {
+    if (before) {
+      await context.route(server.url, async (route) => {
+        if (route.request().resourceType() !== "document") return route.continue(); // the Rig panel's HEAD
+        const response = await route.fetch();
+        let html = await response.text();
+        for (const [now, then] of BEFORE) {
+          if (!html.includes(now)) throw new Error(`index.html has no ${now}: update BEFORE in measure.mjs`);
+          html = html.replace(now, then);
+        }
+        await route.fulfill({ response, body: html });
+      });
+    }
+    const page = await context.newPage();
+    if (throttleMbit) {
+      const cdp = await context.newCDPSession(page);
+      const bytesPerSecond = (throttleMbit * 1e6) / 8;
+      await cdp.send("Network.emulateNetworkConditions", { offline: false, latency: 10, downloadThroughput: bytesPerSecond, uploadThroughput: bytesPerSecond });
+    }
+    const sizes = [];
+    page.on("requestfinished", (request) => sizes.push(request.sizes().then((s) => s.responseHeadersSize + s.responseBodySize)));
+    const first = server.requests.length;
+    const load = loadavg()[0];
+    await page.goto(server.url);
+    await page.waitForFunction(() => window.cdcr?.readyAt !== undefined && !document.getElementById("run").disabled, null, { timeout: 60_000 });
+    const tti = await page.evaluate(() => ({
+      tti_ms: window.cdcr.readyAt,
+      dom_content_loaded_ms: performance.getEntriesByType("navigation")[0].domContentLoadedEventEnd,
+    }));
+    await page.waitForTimeout(300); // the last requestfinished events
+    const wasm = server.requests.slice(first).filter((r) => r.path.split("?")[0].endsWith(".wasm"));
+    return {
+      page: before ? "before" : "after",
+      ...(throttleMbit ? { link_mbit: throttleMbit } : {}),
+      transferred_bytes: (await Promise.all(sizes)).reduce((a, b) => a + b, 0),
+      requests: sizes.length,
+      wasm_bodies_sent: wasm.filter((r) => r.status === 200).length,
+      wasm_not_modified: wasm.filter((r) => r.status === 304).length,
+      tti_ms: round(tti.tti_ms),
+      dom_content_loaded_ms: round(tti.dom_content_loaded_ms),
+      load_average: [round(load, 2), round(loadavg()[0], 2)],
+    };
+  } finally {
+    await context.close();
+  }
+}
+
+if (args.includes("--explore")) {
+  const server = await serve();
+  const browser = await launchChromium();
+  try {
+    for (const { name, latencies } of await exploreLatencies(browser, server.url)) {
+      const v = [...latencies].sort((a, b) => a - b);
+      console.log(JSON.stringify({
+        explore: name, edits: v.length, median_ms: round(quantile(v, 0.5)), p95_ms: round(quantile(v, 0.95)),
+        min_ms: round(v[0]), max_ms: round(v.at(-1)), load_average: loadavg().slice(0, 2).map((x) => round(x, 2)),
+      }));
+    }
+  } finally {
+    await browser.close();
+    await server.close();
+  }
+  process.exit(0);
+}
+
+if (cold) {
+  const servers = { before: await serve({ plain: true }), after: await serve() };
+  const browser = await launchChromium();
+  try {
+    const results = [];
+    for (let i = 0; i < runs; i++) {
+      // Alternately first, so that neither always meets a warmer machine.
+      for (const name of i % 2 ? ["after", "before"] : ["before", "after"]) {
+        const r = await coldLoad(browser, servers[name], name === "before");
+        results.push(r);
+        console.log(JSON.stringify(r));
+      }
+    }
+    for (const name of ["before", "after"]) {
+      const mine = results.filter((r) => r.page === name);
+      const summary = { page: name, loads: mine.length };
+      for (const key of ["transferred_bytes", "requests", "wasm_bodies_sent", "wasm_not_modified", "tti_ms", "dom_content_loaded_ms"]) {
+        const v = mine.map((r) => r[key]).sort((a, b) => a - b);
+        summary[key] = { median: quantile(v, 0.5), p95: quantile(v, 0.95), min: v[0], max: v.at(-1) };
+      }
+      console.log(JSON.stringify({ summary }));
+    }
+  } finally {
+    await browser.close();
+    await servers.before.close();
+    await servers.after.close();
+  }
+  process.exit(0);
 }
 
 const server = await serve();

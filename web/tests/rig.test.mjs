@@ -11,48 +11,19 @@ import { spawn } from "node:child_process";
 import { existsSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
-import { fileURLToPath } from "node:url";
 import { launchChromium } from "./chromium.mjs";
+import { repo, skip, TOKEN, startBridge as startBridgeAt, killBridge as killBridgeOf } from "./bridge.mjs";
 import { serve } from "./serve.mjs";
 
-const repo = fileURLToPath(new URL("../..", import.meta.url));
-const bin = process.env.CDCR_BRIDGE_BIN ?? join(repo, "target/release/cdcr-bridge");
-const skip = !process.env.CDCR_BRIDGE_BIN && !existsSync(bin) ? `no bridge at ${bin} (build it, or set CDCR_BRIDGE_BIN)` : false;
 const daemonBin = process.env.CDCR_SOCKETCAND_BIN ?? join(repo, "target/release/cdcr-socketcand");
 const skipDaemon = skip || (!process.env.CDCR_SOCKETCAND_BIN && !existsSync(daemonBin)
   ? `no cdcr-socketcand at ${daemonBin} (build it, or set CDCR_SOCKETCAND_BIN)` : false);
-const TOKEN = `rig-test-${process.pid}-${Date.now()}`;
 
 let browser, bridge, page, context, dir;
 
-// Starts the bridge on `bind` (on `rig`, flags); resolves to {child, url} once it prints its
-// address.
-function startBridge(bind, rig = ["--rig", "sim"], db = join(dir, "runs.sqlite")) {
-  const child = spawn(bin, [...rig, "--bind", bind, "--db", db, "--web-dir", join(repo, "web")], {
-    env: { ...process.env, CDCR_BRIDGE_TOKEN: TOKEN, RUST_LOG: "warn" },
-    stdio: ["ignore", "pipe", "pipe"],
-  });
-  let stderr = "";
-  child.stderr.on("data", (d) => { stderr += d; });
-  return new Promise((resolve, reject) => {
-    let out = "";
-    const timer = setTimeout(() => reject(new Error(`the bridge did not start in 15 s: ${stderr}`)), 15_000);
-    child.stdout.on("data", (d) => {
-      out += d;
-      const m = out.match(/on (http:\/\/[0-9.:]+\/)/);
-      if (m) { clearTimeout(timer); resolve({ child, url: m[1] }); }
-    });
-    child.on("exit", (code) => { clearTimeout(timer); reject(new Error(`the bridge exited (${code}): ${stderr}`)); });
-  });
-}
-
-async function killBridge(which = bridge) {
-  const { child } = which;
-  if (child.exitCode !== null || child.signalCode !== null) return;
-  const exited = new Promise((resolve) => child.once("exit", resolve));
-  child.kill("SIGKILL");
-  await exited;
-}
+// The bridge on `bind` (on `rig`, with a run log in the test's directory); web/tests/bridge.mjs.
+const startBridge = (bind, rig = ["--rig", "sim"], db = join(dir, "runs.sqlite")) => startBridgeAt(bind, rig, db);
+const killBridge = (which = bridge) => killBridgeOf(which);
 
 before(async () => {
   if (skip) return;
@@ -105,6 +76,9 @@ test("from a static host the Rig panel stays hidden", { skip }, async () => {
   await p.waitForFunction(() => document.getElementById("rig").dataset.bridge !== undefined, null, { timeout: 30_000 });
   assert.equal(await p.locator("#rig").isHidden(), true);
   assert.equal(await p.evaluate(() => document.getElementById("rig").dataset.bridge), "none");
+  // Nor the E-STOP bar, wherever the page is scrolled: there is no rig to stop.
+  await p.evaluate(() => window.scrollTo(0, document.body.scrollHeight));
+  assert.equal(await p.locator("#rig-bar").isHidden(), true);
   await ctx.close();
   await server.close();
 });
@@ -219,6 +193,90 @@ test("Escape e-stops; Reset clears it", { skip }, async () => {
   const after = await bridgeView();
   assert.equal(after.estop, false);
   assert.notEqual(after.mode, "estopped");
+});
+
+// The E-STOP bar as shown in `p`: its box against the viewport, its texts and data attributes.
+const barShown = (p) => p.evaluate(() => {
+  const bar = document.getElementById("rig-bar");
+  const button = document.getElementById("rig-bar-estop");
+  const r = bar.getBoundingClientRect();
+  const b = button.getBoundingClientRect();
+  // What is on top at the button's centre: the button, not the page under the bar.
+  const onTop = document.elementFromPoint(b.left + b.width / 2, b.top + b.height / 2);
+  return {
+    hidden: bar.hidden, top: r.top, bottom: r.bottom, height: r.height, innerHeight, innerWidth,
+    scrollWidth: document.documentElement.scrollWidth,
+    // What sticks out on the right, for a failure's message.
+    wide: [...document.querySelectorAll("body *")].filter((el) => el.getBoundingClientRect().right > innerWidth + 0.5 && !el.closest(".table-wrap"))
+      .slice(0, 5).map((el) => `${el.tagName.toLowerCase()}${el.id ? `#${el.id}` : ""}${el.className && typeof el.className === "string" ? `.${el.className}` : ""} to ${el.getBoundingClientRect().right.toFixed(0)} px`),
+    scrolledToEnd: Math.abs(window.scrollY + innerHeight - document.documentElement.scrollHeight) <= 1,
+    // The page's last section ends above the bar: the bar covers none of it at the end.
+    resultsBottom: document.getElementById("results").getBoundingClientRect().bottom,
+    buttonOnTop: button.contains(onTop), disabled: button.disabled,
+    mode: document.getElementById("rig-bar-mode").textContent,
+    operator: document.getElementById("rig-bar-operator").textContent,
+    operatorKind: bar.dataset.operator, banner: bar.dataset.banner,
+    bannerText: document.getElementById("rig-bar-banner").textContent,
+    bannerHidden: document.getElementById("rig-bar-banner").hidden,
+  };
+});
+
+// Scrolls `p` to the bottom; the bar must be there, whole, inside the viewport and on top.
+async function barAtBottom(p) {
+  await p.evaluate(() => window.scrollTo(0, document.body.scrollHeight));
+  await p.waitForFunction(() => Math.abs(window.scrollY + innerHeight - document.documentElement.scrollHeight) <= 1, null, { timeout: 2_000 });
+  const bar = await barShown(p);
+  assert.equal(bar.hidden, false);
+  assert.ok(bar.top >= 0 && bar.bottom <= bar.innerHeight + 0.5, `the bar at ${bar.top}–${bar.bottom} px, the viewport ${bar.innerHeight} px`);
+  assert.ok(bar.scrolledToEnd);
+  assert.ok(bar.resultsBottom <= bar.top + 0.5, `the page ends at ${bar.resultsBottom} px, under the bar at ${bar.top} px`);
+  assert.ok(bar.buttonOnTop, "something covers the bar's E-STOP");
+  assert.ok(bar.scrollWidth <= bar.innerWidth, `scrollWidth ${bar.scrollWidth} > innerWidth ${bar.innerWidth}: ${bar.wide.join(", ")}`);
+  return bar;
+}
+
+test("the E-STOP bar stays on screen at the bottom of the page; its E-STOP latches the e-stop, a viewer's too", { skip }, async () => {
+  assert.equal((await rigState()).role, "operator");
+  const bar = await barAtBottom(page);
+  console.log(`E-STOP bar at 1400×1300: ${bar.height.toFixed(1)} px high`);
+  assert.ok(bar.height <= 60, `the bar is ${bar.height} px high`);
+  assert.equal(bar.disabled, false);
+  assert.equal(bar.operator, "operator: you");
+  assert.equal(bar.mode, "mode: idle");
+  assert.equal(bar.bannerHidden, true, bar.bannerText);
+  // Its E-STOP is the panel's: the same command, the same latch, the same reason.
+  await page.click("#rig-bar-estop");
+  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "true", null, { timeout: 2_000 });
+  await page.waitForFunction(() => /^E-STOP latched: e-stop command by client \d+\./.test(document.getElementById("rig-bar-banner").textContent), null, { timeout: 2_000 });
+  await page.waitForFunction(() => document.getElementById("rig-bar-mode").textContent === "mode: estopped", null, { timeout: 2_000 });
+  const latched = await barAtBottom(page); // still whole with its banner
+  assert.equal(latched.banner, "estop");
+  assert.equal(latched.bannerHidden, false);
+  assert.equal((await bridgeView()).estop, true);
+  await page.click("#rig-reset");
+  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "false", null, { timeout: 5_000 });
+  await page.waitForFunction(() => document.getElementById("rig-bar-banner").hidden, null, { timeout: 2_000 });
+
+  // A viewer on a phone: the bar fits 390 px without sideways scroll, says who the operator is,
+  // and its E-STOP works (anyone may e-stop).
+  const phone = await panelPage();
+  await phone.setViewportSize({ width: 390, height: 844 });
+  await phone.waitForFunction(() => document.getElementById("rig-bar").dataset.operator === "other", null, { timeout: 2_000 });
+  const small = await barAtBottom(phone);
+  console.log(`E-STOP bar at 390×844: ${small.height.toFixed(1)} px high`);
+  assert.ok(small.height <= 60, `the bar is ${small.height} px high at 390 px`);
+  assert.match(small.operator, /^operator: client \d+$/);
+  assert.notEqual(small.operator, `operator: client ${await phone.evaluate(() => window.cdcrRig.clientId)}`);
+  const viewerId = await phone.evaluate(() => window.cdcrRig.clientId);
+  await phone.click("#rig-bar-estop");
+  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "true", null, { timeout: 2_000 });
+  await phone.waitForFunction((id) => document.getElementById("rig-bar-banner").textContent.startsWith(`E-STOP latched: e-stop command by client ${id}.`), viewerId, { timeout: 2_000 });
+  const phoneLatched = await barAtBottom(phone);
+  assert.ok(phoneLatched.bottom <= phoneLatched.innerHeight + 0.5);
+  await phone.close();
+  await page.click("#rig-reset");
+  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "false", null, { timeout: 5_000 });
+  assert.equal((await bridgeView()).estop, false);
 });
 
 test("jog moves the rig to a bend; a target beyond the limits is refused", { skip }, async () => {
@@ -414,6 +472,15 @@ test("a drive falls silent: the panel shows the device, the e-stop's reason and 
     }
     assert.match(after.stopText, /1 of 4 did not confirm: CiA 402 node 2/);
     assert.equal(await p.locator("#rig-stop-report li.unconfirmed").count(), 1);
+    // The E-STOP bar's banner says it too, wherever the page is scrolled.
+    await p.evaluate(() => window.scrollTo(0, document.body.scrollHeight));
+    const bar = await barShown(p);
+    assert.equal(bar.hidden, false);
+    assert.ok(bar.top >= 0 && bar.bottom <= bar.innerHeight + 0.5, `the bar at ${bar.top}–${bar.bottom} px`);
+    assert.equal(bar.banner, "estop");
+    assert.equal(bar.bannerHidden, false);
+    assert.match(bar.bannerText, /^E-STOP latched: .*node 2/, bar.bannerText);
+    assert.equal(bar.mode, "mode: estopped");
 
     // The e-stop cannot be reset while node 2 is silent: the refusal is shown.
     const since = await p.evaluate(() => Date.now());
@@ -430,6 +497,7 @@ test("a drive falls silent: the panel shows the device, the e-stop's reason and 
     await resetUntilUp(p, "every device ok after the reset");
     const reset = await healthShown(p);
     assert.equal(reset.reasonHidden, true);
+    assert.equal(await p.locator("#rig-bar-banner").isHidden(), true, await p.locator("#rig-bar-banner").textContent());
     assert.doesNotMatch(reset.estopState, /latched/);
     // The stop that was reported stays in view, marked as before the reset.
     assert.match(reset.stopText, /before the rig was enabled again/);

@@ -4,6 +4,8 @@
 //! cdcr fk --theta RAD --alpha RAD [--length CM]      tip position, JSON
 //! cdcr ik --x CM --y CM --z CM [--length CM]         nearest joint state and residual, JSON
 //! cdcr run --task T --controller C [--plant P] …     one experiment's metrics, JSON
+//! cdcr export --mcap OUT --csv FILE [--config FILE]  a run as MCAP, from a CSV
+//! cdcr export --mcap OUT --run-log DB --run ID       …or from the bridge's run log
 //! cdcr table [--plant P] [--seeds K]                 the paper's Table 2 beside ours, Markdown
 //! cdcr bench                                         time per controller step, Markdown
 //! cdcr share --config FILE                           the experiment as a URL query
@@ -16,6 +18,7 @@
 //! Bad input gets a one-line error naming the problem and exit code 2.
 
 mod bench;
+mod export;
 mod figure;
 mod kinematics;
 mod paper;
@@ -46,6 +49,9 @@ enum Command {
     Ik(kinematics::IkArgs),
     /// Runs one experiment and prints its metrics as JSON.
     Run(Box<run::RunArgs>),
+    /// Writes a run as MCAP (for Foxglove, Lichtblick, PlotJuggler) from `cdcr run --csv`'s
+    /// CSV, the bridge's `/runs/{id}.csv` and `.json`, or the bridge's run log.
+    Export(export::ExportArgs),
     /// Prints the paper's Table 2 and circle simulation beside ours (mean ± std over seeds).
     Table(table::TableArgs),
     /// Prints the time per controller step for each controller and task.
@@ -101,6 +107,7 @@ fn main() -> ExitCode {
         Command::Fk(args) => kinematics::fk(&args),
         Command::Ik(args) => kinematics::ik(&args),
         Command::Run(args) => run::run(&args),
+        Command::Export(args) => export::export(&args),
         Command::Table(args) => table::table(&args),
         Command::Bench(args) => bench::bench(&args),
         Command::Share(args) => run::share(&args),

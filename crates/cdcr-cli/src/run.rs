@@ -1,7 +1,7 @@
 //! `cdcr run`: one experiment.
 
 use std::path::PathBuf;
-use std::time::Instant;
+use std::time::{Instant, SystemTime};
 
 use cdcr_core::experiment::{self, ControllerSpec, ExperimentConfig};
 use cdcr_core::plant::PlantConfig;
@@ -44,6 +44,10 @@ pub struct RunArgs {
     /// Add the solver time per step to the CSV (it differs from run to run).
     #[arg(long, requires = "csv")]
     csv_timing: bool,
+    /// Write the run as MCAP (for Foxglove, Lichtblick, PlotJuggler; docs/protocol.md, "Runs
+    /// as MCAP"): the measured tip is the simulated sensors' estimate, the truth the plant's.
+    #[arg(long, value_name = "FILE")]
+    mcap: Option<PathBuf>,
     /// Print the whole configuration as JSON instead of running it.
     #[arg(long)]
     print_config: bool,
@@ -150,11 +154,18 @@ pub fn run(args: &RunArgs) -> Result<String, Failure> {
     if args.print_config {
         return Ok(config.to_json());
     }
+    let started_at = SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
     let (log, metrics) = experiment::run(&config, &mut wall_clock())
         .map_err(|e| Failure::runtime(format!("run failed: {e}")))?;
     if let Some(path) = &args.csv {
         std::fs::write(path, log.to_csv(args.csv_timing))
             .map_err(|e| Failure::runtime(format!("cannot write {}: {e}", path.display())))?;
+    }
+    if let Some(path) = &args.mcap {
+        let record = cdcr_mcap::RunRecord::from_simulation(&config, &log, started_at);
+        crate::export::write_mcap(&record, path)?;
     }
     serde_json::to_string_pretty(&metrics).map_err(|e| Failure::runtime(e.to_string()))
 }

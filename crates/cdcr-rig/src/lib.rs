@@ -11,6 +11,7 @@
 //! - [`driver_rig`]: the rig through its drivers and a host-side estimator.
 //! - [`run`]: an experiment on any rig.
 //! - [`select`]: a rig from a spec (`sim`, `socketcan:can0`, `socketcand:HOST:PORT:can0`) and a configuration.
+//! - [`probe`]: what is on the buses against the configuration (`cdcr-rig probe`).
 //! - [`error`]: typed errors and frame counters.
 //!
 //! `docs/rig.md` has the wiring, identifiers, bit rates and bring-up.
@@ -20,6 +21,7 @@ pub mod driver_rig;
 pub mod error;
 pub mod frame;
 pub mod imu;
+pub mod probe;
 pub mod rig;
 pub mod run;
 pub mod select;

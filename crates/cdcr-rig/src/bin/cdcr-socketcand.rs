@@ -5,6 +5,7 @@
 //! ```text
 //! cdcr-socketcand --listen 127.0.0.1:29536 [--bus can0]
 //! cdcr-socketcand --sim [--servo sca|cia402] [--plant lab] [--seed N] [--bus can0] [--imu-bus can1]
+//!                 [--servo-ids 1,2,3,4] [--absent-servo N,…] [--imu-on-servo-bus]
 //! ```
 //!
 //! Every `< open BUS >` of the named bus is a new endpoint of one shared
@@ -33,6 +34,17 @@
 //! heartbeat consumer timeout of a CiA 402 drive `consumer-timeout servo N LAST_HEARD_S
 //! DETECTED_S` (simulated time). `--cia402-without 0x606c,...` leaves objects out of the
 //! simulated CiA 402 drives.
+//!
+//! # A rig that is not as configured (with `--sim`)
+//!
+//! For `cdcr-rig probe` and its tests (`tests/probe_process.rs`), the simulated rig can be
+//! built wrong the ways a real one is; without these flags it is the lab rig of `docs/rig.md`:
+//!
+//! | flag | the simulated rig |
+//! |---|---|
+//! | `--servo-ids A,B,C,D` | the four servos answer at these ids (SCA ids, or CiA 402 nodes 1–127) instead of 1,2,3,4 |
+//! | `--absent-servo N,…` | servo N (1–4) is not on the bus: it answers nothing and sends nothing (as `silence servo N` from the start) |
+//! | `--imu-on-servo-bus` | the MTi sends on `--bus`, among the servos; `--imu-bus` is still served, empty |
 
 use std::io::Write as _;
 use std::process::ExitCode;
@@ -57,6 +69,9 @@ Serves a virtual CAN bus with the socketcand protocol.
   --seed N             seed of its noise (default 1)
   --imu-bus NAME       the IMU's bus name (default can1)
   --cia402-without I,… leave CiA 402 objects out of the simulated drives (e.g. 0x606c)
+  --servo-ids A,B,C,D  the simulated servos' ids (default 1,2,3,4)
+  --absent-servo N,…   servo N (1-4) is not on the bus: it answers and sends nothing
+  --imu-on-servo-bus   the MTi sends on --bus, among the servos (--imu-bus stays, empty)
   --report             print each servo state change (and heartbeat consumer timeout)
 Fault injection on stdin (with --sim): silence|restore servo N, slow servo N MS,
 fault servo N CODE, silence|restore imu, imu-error CODE.
@@ -83,6 +98,12 @@ struct Options {
     without: Vec<u16>,
     /// Print servo state changes.
     report: bool,
+    /// The simulated servos' ids.
+    servo_ids: [u8; 4],
+    /// Servos (0-based) that are not on the bus.
+    absent: Vec<usize>,
+    /// The MTi on the servos' bus.
+    imu_on_servo_bus: bool,
 }
 
 /// Parses the arguments after the program name; `Ok(None)` for `--help`.
@@ -97,6 +118,9 @@ fn parse_args(args: impl IntoIterator<Item = String>) -> Result<Option<Options>,
         imu_bus: "can1".into(),
         without: Vec::new(),
         report: false,
+        servo_ids: [1, 2, 3, 4],
+        absent: Vec::new(),
+        imu_on_servo_bus: false,
     };
     let mut args = args.into_iter();
     while let Some(arg) = args.next() {
@@ -144,6 +168,25 @@ fn parse_args(args: impl IntoIterator<Item = String>) -> Result<Option<Options>,
                     );
                 }
             }
+            "--servo-ids" => {
+                let v = value()?;
+                let ids = v
+                    .split(',')
+                    .map(|id| id.trim().parse::<u8>().ok().filter(|id| *id > 0))
+                    .collect::<Option<Vec<u8>>>()
+                    .and_then(|ids| <[u8; 4]>::try_from(ids).ok())
+                    .ok_or_else(|| format!("--servo-ids {v:?}: four ids 1 to 255, A,B,C,D"))?;
+                options.servo_ids = ids;
+            }
+            "--absent-servo" => {
+                for item in value()?.split(',') {
+                    match item.trim().parse::<usize>() {
+                        Ok(n @ 1..=4) => options.absent.push(n - 1),
+                        _ => return Err(format!("--absent-servo: {item:?} is not a servo 1 to 4")),
+                    }
+                }
+            }
+            "--imu-on-servo-bus" => options.imu_on_servo_bus = true,
             "-h" | "--help" => return Ok(None),
             other => return Err(format!("unknown argument {other:?}")),
         }
@@ -152,6 +195,9 @@ fn parse_args(args: impl IntoIterator<Item = String>) -> Result<Option<Options>,
     validate_bus_name(&options.imu_bus)?;
     if options.sim && options.imu_bus == options.bus {
         return Err("--imu-bus must differ from --bus".into());
+    }
+    if options.servo == ServoProtocol::Cia402 && options.servo_ids.iter().any(|id| *id > 127) {
+        return Err("--servo-ids: CiA 402 nodes are 1 to 127".into());
     }
     Ok(Some(options))
 }
@@ -174,16 +220,30 @@ fn build_buses(options: &Options) -> Result<(Buses, Option<Simulation>), String>
     let imu_bus = VirtualBus::new();
     let config = RigConfig {
         servo: options.servo,
+        servo_ids: options.servo_ids,
         plant: options.plant.clone(),
         seed: options.seed,
         ..RigConfig::default()
     };
-    let sim = if options.without.is_empty() {
-        simulated_devices(&config, &servo_bus, &imu_bus)
+    let mti_bus = if options.imu_on_servo_bus {
+        &servo_bus
     } else {
-        simulated_devices_without(&config, &servo_bus, &imu_bus, &options.without)
+        &imu_bus
+    };
+    let sim = if options.without.is_empty() {
+        simulated_devices(&config, &servo_bus, mti_bus)
+    } else {
+        simulated_devices_without(&config, &servo_bus, mti_bus, &options.without)
     }
     .map_err(|e| e.to_string())?;
+    for &i in &options.absent {
+        if let Some(servo) = sim.servo(i) {
+            servo
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .set_silent(true);
+        }
+    }
     let rig = Arc::new(Mutex::new(sim));
     let runner = SimRigRunner::start(Arc::clone(&rig), Duration::from_millis(1))
         .map_err(|e| e.to_string())?;
@@ -436,5 +496,31 @@ mod tests {
         assert!(parse_args(args(&["--servo", "canopen"])).is_err());
         assert!(parse_args(args(&["--seed", "x"])).is_err());
         assert!(parse_args(args(&["--sim", "--imu-bus", "can0"])).is_err());
+        assert_eq!(
+            (d.servo_ids, d.absent.len(), d.imu_on_servo_bus),
+            ([1, 2, 3, 4], 0, false)
+        );
+        let w = parse_args(args(&[
+            "--sim",
+            "--servo-ids=1,2,3,9",
+            "--absent-servo",
+            "2,4",
+            "--imu-on-servo-bus",
+        ]))
+        .unwrap()
+        .unwrap();
+        assert_eq!(
+            (w.servo_ids, w.absent, w.imu_on_servo_bus),
+            ([1, 2, 3, 9], vec![1, 3], true)
+        );
+        for bad in [
+            &["--servo-ids", "1,2,3"][..],
+            &["--servo-ids", "0,1,2,3"],
+            &["--servo-ids", "1,2,3,256"],
+            &["--absent-servo", "5"],
+            &["--servo", "cia402", "--servo-ids", "1,2,3,200"],
+        ] {
+            assert!(parse_args(args(bad)).is_err(), "{bad:?}");
+        }
     }
 }

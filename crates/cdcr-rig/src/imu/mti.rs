@@ -130,7 +130,8 @@ pub enum MtiMessageKind {
 }
 
 impl MtiMessageKind {
-    const ALL: [Self; 9] = [
+    /// Every message, in the order of the table in the module docs.
+    pub const ALL: [Self; 9] = [
         Self::Error,
         Self::SampleTime,
         Self::GroupCounter,
@@ -154,7 +155,9 @@ impl MtiMessageKind {
         }
     }
 
-    fn name(self) -> &'static str {
+    /// The message's name, e.g. `MTi Quaternion`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
         match self {
             Self::Error => "MTi Error",
             Self::SampleTime => "MTi SampleTime",

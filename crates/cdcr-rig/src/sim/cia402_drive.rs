@@ -26,6 +26,8 @@
 //!   to PRE-OPERATIONAL (0x1029's default). Reset communication clears the entry.
 //! - Objects can be left out ([`SimCia402Drive::without`]): an SDO transfer to one is aborted
 //!   with 0x06020000, as a drive without it answers.
+//! - The identity 0x1018 is [`SIM_IDENTITY`] with the node id as serial number; 0x6077 (torque
+//!   actual) is absent, as on drives that measure only current.
 
 use crate::frame::CanFrame;
 use crate::servo::cia402::{
@@ -38,6 +40,11 @@ use crate::sim::{SimNode, SimServo};
 
 /// The profile velocity (0x6081) and acceleration (0x6083) after power-on, drive units.
 const DEFAULT_PROFILE: u32 = 0;
+
+/// The simulated drive's identity 0x1018 sub 1–3: vendor id 0 (none: CiA assigns real ones),
+/// product code 0x402, revision 1.0 (major.minor in the high and low 16 bits). Sub 4, the serial
+/// number, is the node id.
+pub const SIM_IDENTITY: [u32; 3] = [0x0000_0000, 0x0000_0402, 0x0001_0000];
 
 /// A controlword's device control command (CiA 402 Table 4), bit 7 clear.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -381,6 +388,14 @@ impl SimCia402Drive {
         use object as o;
         if self.missing.contains(&index) {
             return Err(abort::NO_OBJECT);
+        }
+        if index == o::IDENTITY {
+            return match subindex {
+                0 => Ok(SdoValue::from_u8(4)),
+                1..=3 => Ok(SdoValue::from_u32(SIM_IDENTITY[usize::from(subindex - 1)])),
+                4 => Ok(SdoValue::from_u32(u32::from(self.node.get()))),
+                _ => Err(abort::NO_SUBINDEX),
+            };
         }
         if index == o::HEARTBEAT_CONSUMER_TIME {
             return match subindex {

@@ -20,6 +20,9 @@ pub mod object {
     pub const HEARTBEAT_CONSUMER_TIME: u16 = 0x1016;
     /// Producer heartbeat time (u16, ms, RW; 0 = off).
     pub const HEARTBEAT_PRODUCER_TIME: u16 = 0x1017;
+    /// Identity (record, RO): sub 1 vendor id, 2 product code, 3 revision number, 4 serial
+    /// number, each u32 (sub 1 is mandatory in CiA 301, the others optional).
+    pub const IDENTITY: u16 = 0x1018;
     /// Error code (u16, RO): the last CiA 402 error, 0 when none.
     pub const ERROR_CODE: u16 = 0x603F;
     /// Controlword (u16, RW).
@@ -38,6 +41,8 @@ pub mod object {
     pub const VELOCITY_ACTUAL: u16 = 0x606C;
     /// Motor rated current (u32, mA, RW).
     pub const MOTOR_RATED_CURRENT: u16 = 0x6075;
+    /// Torque actual value (i16, per-mille of rated torque, RO). Not used by the driver.
+    pub const TORQUE_ACTUAL: u16 = 0x6077;
     /// Current actual value (i16, per-mille of rated current, RO).
     pub const CURRENT_ACTUAL: u16 = 0x6078;
     /// Target position (i32, counts, RW).
