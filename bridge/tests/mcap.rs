@@ -17,43 +17,20 @@ use cdcr_bridge::runlog::{RunSummary, SCHEMA_VERSION};
 use cdcr_core::experiment::{ControllerSpec, ExperimentConfig};
 use cdcr_core::plant::PlantConfig;
 use cdcr_core::trajectory::Task;
-use common::TestBridge;
+use common::{TestBridge, http_request};
 use serde_json::{Value, json};
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 /// A GET whose body is bytes: the status, the headers (lower-case names) and the body.
 async fn get_bytes(addr: SocketAddr, path: &str) -> (u16, BTreeMap<String, String>, Vec<u8>) {
-    let mut stream = tokio::net::TcpStream::connect(addr).await.unwrap();
-    let request = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
-    stream.write_all(request.as_bytes()).await.unwrap();
-    let mut response = Vec::new();
-    stream.read_to_end(&mut response).await.unwrap();
-    let end = response
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .expect("the end of the headers");
-    let head = String::from_utf8(response[..end].to_vec()).unwrap();
-    let mut lines = head.lines();
-    let status = lines
-        .next()
-        .unwrap()
-        .split(' ')
-        .nth(1)
-        .unwrap()
-        .parse()
-        .unwrap();
-    let headers: BTreeMap<String, String> = lines
-        .filter_map(|l| l.split_once(':'))
-        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_owned()))
-        .collect();
-    let body = response[end + 4..].to_vec();
+    let reply = http_request(addr, path, &[]).await;
+    let headers: BTreeMap<String, String> = reply.headers.into_iter().collect();
     assert!(
         !headers
             .get("transfer-encoding")
             .is_some_and(|t| t.contains("chunked")),
         "a whole body with its length"
     );
-    (status, headers, body)
+    (reply.status, headers, reply.body)
 }
 
 #[test]

@@ -10,58 +10,7 @@ mod common;
 
 use std::time::{Duration, SystemTime};
 
-use common::TestBridge;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-
-/// A response: status, headers (names in lower case) and the body's bytes.
-struct Reply {
-    status: u16,
-    headers: Vec<(String, String)>,
-    body: Vec<u8>,
-}
-
-impl Reply {
-    fn header(&self, name: &str) -> Option<&str> {
-        self.headers
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, v)| v.as_str())
-    }
-}
-
-/// A bare HTTP/1.1 GET with `extra` header lines; the bridge answers page files with a
-/// Content-Length, so the body is everything after the head.
-async fn get(addr: std::net::SocketAddr, path: &str, extra: &[(&str, &str)]) -> Reply {
-    let mut stream = tokio::net::TcpStream::connect(addr).await.unwrap();
-    let mut request = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
-    for (name, value) in extra {
-        request.push_str(&format!("{name}: {value}\r\n"));
-    }
-    request.push_str("\r\n");
-    stream.write_all(request.as_bytes()).await.unwrap();
-    let mut response = Vec::new();
-    stream.read_to_end(&mut response).await.unwrap();
-    let split = response.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
-    let head = String::from_utf8(response[..split].to_vec()).unwrap();
-    let mut lines = head.lines();
-    let status = lines
-        .next()
-        .unwrap()
-        .split(' ')
-        .nth(1)
-        .unwrap()
-        .parse()
-        .unwrap();
-    let headers = lines
-        .filter_map(|l| l.split_once(':'))
-        .map(|(n, v)| (n.trim().to_ascii_lowercase(), v.trim().to_owned()))
-        .collect();
-    Reply {
-        status,
-        headers,
-        body: response[split + 4..].to_vec(),
-    }
-}
+use common::{TestBridge, http_request as get};
 
 const SOURCE: &str = "export const answer = 42;\n";
 const BROTLI: &[u8] = b"\x0b\x0cbrotli bytes";

@@ -9,11 +9,13 @@
 
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
+#[path = "../../../tests/support/python_venv.rs"]
+mod python_venv;
+
 use std::collections::BTreeMap;
-use std::fs::{self, File};
+use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::Instant;
 
 use cdcr_core::experiment::{ControllerSpec, ExperimentConfig, no_clock, run};
 use cdcr_core::plant::PlantConfig;
@@ -40,90 +42,14 @@ fn run_checked(command: &mut Command, what: &str) -> String {
     String::from_utf8_lossy(&output.stdout).into_owned()
 }
 
-/// The virtual environment's python, made (or remade) if it is missing, broken or has other
-/// requirements; and what was done.
+/// The virtual environment's python (tests/support/python_venv.rs), and what was done.
 fn venv_python() -> (PathBuf, String) {
-    // CARGO_TARGET_TMPDIR is `<target>/tmp`: the environment sits beside it, kept between runs.
-    let target = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .parent()
-        .expect("CARGO_TARGET_TMPDIR has a parent (the target directory)");
-    let venv = target.join("mcap-venv");
-    let requirements_file = Path::new(DIR).join("requirements.txt");
-    let requirements = fs::read_to_string(&requirements_file).unwrap();
-    let python = venv.join("bin").join("python");
-    let stamp = venv.join("cdcr-requirements.txt");
-    let check = |python: &Path| {
-        Command::new(python)
-            .args(["-c", "import mcap, zstandard; print(mcap.__version__)"])
-            .stdin(Stdio::null())
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
-    };
-    // One test process at a time makes it (the lock is released when the file closes).
-    let lock = File::create(target.join("mcap-venv.lock")).unwrap();
-    lock.lock().unwrap();
-    let started = Instant::now();
-    if fs::read_to_string(&stamp).ok().as_deref() == Some(requirements.as_str())
-        && let Some(version) = check(&python)
-    {
-        return (
-            python,
-            format!("reused {} (mcap {version})", venv.display()),
-        );
-    }
-    match Command::new("python3")
-        .arg("--version")
-        .stdin(Stdio::null())
-        .output()
-    {
-        Ok(o) if o.status.success() => {}
-        Ok(o) => panic!(
-            "python3 --version failed ({}): this test needs Python 3 with venv and pip (CI has \
-             them)\n{}",
-            o.status,
-            String::from_utf8_lossy(&o.stderr)
-        ),
-        Err(e) => panic!(
-            "python3 is not on PATH ({e}): this test needs Python 3 with venv and pip (CI has \
-             them; on Debian: apt-get install python3 python3-venv python3-pip)"
-        ),
-    }
-    run_checked(
-        Command::new("python3")
-            .args(["-m", "venv", "--clear"])
-            .arg(&venv),
-        "making the virtual environment (python3 -m venv; on Debian it needs python3-venv)",
-    );
-    run_checked(
-        Command::new(&python)
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--disable-pip-version-check",
-                "--no-input",
-                "--quiet",
-                "-r",
-            ])
-            .arg(&requirements_file),
-        "installing the pinned mcap (pip install -r requirements.txt)",
-    );
-    let version = check(&python).unwrap_or_else(|| {
-        panic!(
-            "{} cannot import mcap after pip installed it",
-            python.display()
-        )
-    });
-    fs::write(&stamp, &requirements).unwrap();
-    (
-        python,
-        format!(
-            "made {} in {:.1} s (mcap {version})",
-            venv.display(),
-            started.elapsed().as_secs_f64()
-        ),
+    python_venv::venv_python(
+        env!("CARGO_TARGET_TMPDIR"),
+        "mcap-venv",
+        &Path::new(DIR).join("requirements.txt"),
+        "import mcap, zstandard; print(mcap.__version__)",
+        "mcap",
     )
 }
 

@@ -21,7 +21,9 @@
 //! `CDCR_CANOPEN_TRACE=1` shows every frame the Python drives received.
 #![allow(clippy::print_stdout, clippy::unwrap_used)]
 
-use std::fs::{self, File};
+#[path = "../../../tests/support/python_venv.rs"]
+mod python_venv;
+
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
@@ -64,112 +66,14 @@ fn trace() -> bool {
     std::env::var_os("CDCR_CANOPEN_TRACE").is_some_and(|v| !v.is_empty() && v != "0")
 }
 
-/// Runs `command`, failing the test with its output unless it succeeds.
-fn run(command: &mut Command, what: &str) -> String {
-    let output = command
-        .stdin(Stdio::null())
-        .output()
-        .unwrap_or_else(|e| panic!("{what}: cannot run {command:?}: {e}"));
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&output.stdout),
-        String::from_utf8_lossy(&output.stderr)
-    );
-    assert!(
-        output.status.success(),
-        "{what} failed ({}): {command:?}\n{text}",
-        output.status
-    );
-    text
-}
-
-/// The virtual environment's python, made (or remade) if it is missing, broken or has other
-/// requirements; and what was done.
+/// The virtual environment's python (tests/support/python_venv.rs), and what was done.
 fn venv_python() -> (PathBuf, String) {
-    // CARGO_TARGET_TMPDIR is `<target>/tmp`: the environment sits beside it, kept between runs.
-    let target = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .parent()
-        .expect("CARGO_TARGET_TMPDIR has a parent (the target directory)");
-    let venv = target.join("canopen-venv");
-    let requirements_file = Path::new(DIR).join("requirements.txt");
-    let requirements = fs::read_to_string(&requirements_file).unwrap();
-    let python = venv.join("bin").join("python");
-    let stamp = venv.join("cdcr-requirements.txt");
-    let check = |python: &Path| {
-        Command::new(python)
-            .args([
-                "-c",
-                "import canopen, can; print(canopen.__version__, can.__version__)",
-            ])
-            .stdin(Stdio::null())
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
-    };
-    // One test process at a time makes it (the lock is released when the file closes).
-    let lock = File::create(target.join("canopen-venv.lock")).unwrap();
-    lock.lock().unwrap();
-    let started = Instant::now();
-    if fs::read_to_string(&stamp).ok().as_deref() == Some(requirements.as_str())
-        && let Some(versions) = check(&python)
-    {
-        return (
-            python,
-            format!("reused {} (canopen, python-can {versions})", venv.display()),
-        );
-    }
-    let version = Command::new("python3")
-        .arg("--version")
-        .stdin(Stdio::null())
-        .output();
-    match version {
-        Ok(o) if o.status.success() => {}
-        Ok(o) => panic!(
-            "python3 --version failed ({}): this test needs Python 3 with venv and pip (CI has \
-             them)\n{}",
-            o.status,
-            String::from_utf8_lossy(&o.stderr)
-        ),
-        Err(e) => panic!(
-            "python3 is not on PATH ({e}): this test needs Python 3 with venv and pip (CI has \
-             them; on Debian: apt-get install python3 python3-venv python3-pip)"
-        ),
-    }
-    run(
-        Command::new("python3")
-            .args(["-m", "venv", "--clear"])
-            .arg(&venv),
-        "making the virtual environment (python3 -m venv; on Debian it needs python3-venv)",
-    );
-    run(
-        Command::new(&python)
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--disable-pip-version-check",
-                "--no-input",
-                "--quiet",
-                "-r",
-            ])
-            .arg(&requirements_file),
-        "installing the pinned canopen and python-can (pip install -r requirements.txt)",
-    );
-    let versions = check(&python).unwrap_or_else(|| {
-        panic!(
-            "{} cannot import canopen and can after pip installed them",
-            python.display()
-        )
-    });
-    fs::write(&stamp, &requirements).unwrap();
-    (
-        python,
-        format!(
-            "made {} in {:.1} s (canopen, python-can {versions})",
-            venv.display(),
-            started.elapsed().as_secs_f64()
-        ),
+    python_venv::venv_python(
+        env!("CARGO_TARGET_TMPDIR"),
+        "canopen-venv",
+        &Path::new(DIR).join("requirements.txt"),
+        "import canopen, can; print(canopen.__version__, can.__version__)",
+        "canopen, python-can",
     )
 }
 
