@@ -8,8 +8,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
-/// Runs `command`; panics with `what` and its output if it fails.
-fn run(command: &mut Command, what: &str) {
+/// Runs `command` and returns its standard output; panics with `what` and its output if it
+/// fails.
+pub fn run(command: &mut Command, what: &str) -> String {
     let output = command
         .stdin(Stdio::null())
         .output()
@@ -21,6 +22,7 @@ fn run(command: &mut Command, what: &str) {
         String::from_utf8_lossy(&output.stdout),
         String::from_utf8_lossy(&output.stderr)
     );
+    String::from_utf8_lossy(&output.stdout).into_owned()
 }
 
 /// The python of the environment `name` (a directory beside `target_tmpdir`, the test's

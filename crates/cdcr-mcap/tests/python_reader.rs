@@ -15,7 +15,7 @@ mod python_venv;
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 use cdcr_core::experiment::{ControllerSpec, ExperimentConfig, no_clock, run};
 use cdcr_core::plant::PlantConfig;
@@ -25,22 +25,6 @@ use serde_json::Value;
 
 /// The Python side: the program and the pinned requirements.
 const DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/python");
-
-/// Runs `command`, failing the test with its output unless it succeeds; its stdout.
-fn run_checked(command: &mut Command, what: &str) -> String {
-    let output = command
-        .stdin(Stdio::null())
-        .output()
-        .unwrap_or_else(|e| panic!("{what}: cannot run {command:?}: {e}"));
-    assert!(
-        output.status.success(),
-        "{what} failed ({}): {command:?}\n{}{}",
-        output.status,
-        String::from_utf8_lossy(&output.stdout),
-        String::from_utf8_lossy(&output.stderr)
-    );
-    String::from_utf8_lossy(&output.stdout).into_owned()
-}
 
 /// The virtual environment's python (tests/support/python_venv.rs), and what was done.
 fn venv_python() -> (PathBuf, String) {
@@ -57,7 +41,7 @@ fn venv_python() -> (PathBuf, String) {
 fn list(python: &Path, dir: &Path, name: &str, bytes: &[u8]) -> Value {
     let file = dir.join(name);
     fs::write(&file, bytes).unwrap();
-    let out = run_checked(
+    let out = python_venv::run(
         Command::new(python)
             .arg(Path::new(DIR).join("list_channels.py"))
             .arg(&file),
