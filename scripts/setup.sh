@@ -18,14 +18,17 @@ if [ "$(wasm-bindgen --version 2>/dev/null | cut -d' ' -f2)" != "$WASM_BINDGEN_V
   # Not --locked: the CLI's own lockfile pins a webpki-roots release that is no longer served.
   cargo install --force wasm-bindgen-cli --version "=$WASM_BINDGEN_VERSION"
 fi
-if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then
+# Chromium for the browser tests; binaryen's wasm-opt, which scripts/wasm-bundle.sh runs over
+# the page's wasm (14 % smaller, faster to download and compile).
+if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null || ! command -v wasm-opt >/dev/null; then
   if [ "$(id -u)" -eq 0 ]; then
     apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver binaryen >/dev/null
   else
     sudo apt-get update -qq
-    sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null
+    sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver binaryen >/dev/null
   fi
 fi
 echo "setup: rust $(rustc --version | cut -d' ' -f2), wasm-pack $(wasm-pack --version | cut -d' ' -f2)," \
-  "wasm-bindgen $(wasm-bindgen --version | cut -d' ' -f2), $(chromium --version 2>/dev/null | head -1)"
+  "wasm-bindgen $(wasm-bindgen --version | cut -d' ' -f2), $(chromium --version 2>/dev/null | head -1)," \
+  "$(wasm-opt --version 2>/dev/null | head -1)"

@@ -65,6 +65,64 @@ for (const [from, to] of builds) {
   wanted.add(to);
 }
 changed += put(join(dist, "uPlot.min.css"), readFileSync(join(modules, "uplot/dist/uPlot.min.css")));
+
+// 1b. The page's own modules as one (dist/page.js, what index.html loads): src/main.js with
+// everything it imports (three, its addons and uPlot included), so the browser gets the module
+// graph in one request instead of three rounds of them. src/boot.js stays a module of its own,
+// loaded first by index.html and shared with the bundle ("../src/boot.js"): it starts the
+// wasm's download and compilation and the worker before the bundle has arrived. The workers
+// are bundles of their own: the experiment worker (dist/worker.js: src/worker.js with the
+// wasm's glue), which boot.js starts, and the rig's link (dist/rig-link.js), which rig.js
+// starts with `new URL("./rig-link.js", import.meta.url)`, so from dist/.
+const sharedBoot = {
+  name: "shared-boot",
+  setup(build) {
+    build.onResolve({ filter: /\/boot\.js$/ }, () => ({ path: "../src/boot.js", external: true }));
+  },
+};
+// The import map's names (index.html), onto the libraries' sources under node_modules/.
+const importMap = {
+  name: "import-map",
+  setup(build) {
+    build.onResolve({ filter: /^(three|uplot)(\/|$)/ }, ({ path }) => {
+      if (path === "three") return { path: join(modules, "three/build/three.module.js") };
+      if (path.startsWith("three/addons/")) return { path: join(modules, "three/examples/jsm", path.slice("three/addons/".length)) };
+      if (path === "uplot") return { path: join(modules, "uplot/dist/uPlot.esm.js") };
+      return undefined;
+    });
+  },
+};
+// wasm-bindgen's glue finds the wasm beside itself (web/pkg/); from dist/ that is ../pkg/. (The
+// page always hands it the compiled module, so this is the glue's fallback only.)
+const wasmBeside = {
+  name: "wasm-beside-the-glue",
+  setup(build) {
+    build.onLoad({ filter: /pkg[\\/]cdcr_wasm\.js$/ }, ({ path }) => ({
+      contents: readFileSync(path, "utf8").replaceAll("new URL('cdcr_wasm_bg.wasm', import.meta.url)", "new URL('../pkg/cdcr_wasm_bg.wasm', import.meta.url)"),
+      loader: "js",
+    }));
+  },
+};
+const pageBuilds = [
+  ["src/main.js", "page.js", [sharedBoot, wasmBeside]],
+  ["src/worker.js", "worker.js", [wasmBeside]],
+  ["src/rig-link.js", "rig-link.js", []],
+];
+for (const [from, to, plugins] of pageBuilds) {
+  const result = await esbuild.build({
+    entryPoints: [join(web, from)],
+    bundle: true,
+    format: "esm",
+    minify: !process.env.PROFILE_NAMES,
+    target: "es2022",
+    plugins: [...plugins, importMap],
+    legalComments: "eof",
+    write: false,
+    logLevel: "warning",
+  });
+  changed += put(join(dist, to), Buffer.from(result.outputFiles[0].contents));
+  wanted.add(to);
+}
 // What an earlier build left that this one did not make (an addon no longer imported).
 for (const file of readdirSync(dist, { recursive: true })) {
   const rel = String(file).split("\\").join("/");

@@ -23,7 +23,7 @@ wasmModule.then(() => performance.mark("cdcr:wasm-compiled"), () => {});
 // A new experiment worker (worker.js), given the compiled core as soon as it is ready; a
 // failure to compile reaches the worker as `module: null`, and it then loads the core itself.
 export function experimentWorker() {
-  const worker = new Worker(new URL("./worker.js", import.meta.url), { type: "module" });
+  const worker = new Worker(new URL("../dist/worker.js", import.meta.url), { type: "module" });
   wasmModule.then(
     (module) => worker.postMessage({ type: "module", module }),
     () => worker.postMessage({ type: "module", module: null }),
@@ -32,10 +32,10 @@ export function experimentWorker() {
 }
 
 // The page's own worker, started now, and when it is ready (listened for here, before main.js
-// runs: a message nobody listens for is lost).
+// runs: a message nobody listens for is lost), with its "ready" message.
 export const worker = experimentWorker();
 export const workerReady = new Promise((resolve) => {
   worker.addEventListener("message", ({ data }) => {
-    if (data.type === "ready") { performance.mark("cdcr:worker-ready"); resolve(); }
+    if (data.type === "ready") { performance.mark("cdcr:worker-ready"); resolve(data); }
   });
 });

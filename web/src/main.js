@@ -375,19 +375,6 @@ function formatColumn(values, metric, resolutionUs = page.timerResolutionUs) {
   });
 }
 
-// The resolution of performance.now(), µs: the smallest step seen between distinct readings.
-function timerResolution() {
-  let least = Infinity, last = performance.now();
-  const until = last + 3;
-  while (last < until) {
-    const now = performance.now();
-    if (now > last) { least = Math.min(least, now - last); last = now; }
-  }
-  const us = least * 1000;
-  // To the nearest of the usual resolutions (5 µs cross-origin isolated, 100 µs otherwise).
-  return [1, 5, 10, 20, 50, 100, 1000].find((r) => r >= us * 0.9) ?? 1000;
-}
-
 function showResults() {
   const colors = page.runs.map((r) => COLORS[r.controller]);
   // The metrics table, one row per controller, as the command line prints it.
@@ -744,12 +731,11 @@ async function main() {
   await init({ module_or_path: await wasmModule });
   performance.mark("cdcr:core");
   loadNames();
-  page.timerResolutionUs = timerResolution();
   buildForm();
   view = new RobotView($("view"));
   page.view = view;
   performance.mark("cdcr:view");
-  view.warmUp(CONTROLLERS.map((c) => COLORS[c]));
+  view.setRobots([COLORS[CONTROLLERS[0]]]); // the robot, straight, before any run
   swarm = new SwarmView($("swarm"), $("swarm-status"), $("swarm-controller"), $("swarm-zoom"),
     (controller, step, id) => worker.postMessage({ type: "swarm", controller, step, id }));
   page.swarm = swarm;
@@ -793,7 +779,7 @@ async function main() {
   $("share").onclick = share;
   $("reset-view").onclick = () => view.resetView();
   $("drawing").value = view.drawing;
-  $("drawing").onchange = () => view.setDrawing($("drawing").value);
+  $("drawing").onchange = () => { view.chosen = true; view.setDrawing($("drawing").value); };
   $("replay").onclick = () => (replay ? stopReplay() : startReplay());
   $("replay-pos").oninput = () => {
     stopReplay();
@@ -831,10 +817,12 @@ async function main() {
   const restored = !lesson && new URLSearchParams(location.search).get("lesson") === null && restoreFromUrl();
   if (restored) tickOrder.splice(0, tickOrder.length, ...page.sharedOrder);
   if (lesson) openLesson(lesson);
-  await workerReady;
+  page.timerResolutionUs = (await workerReady).timerResolutionUs;
   setState("idle");
   page.readyAt = performance.now(); // time to interactive, from navigation start (measure.mjs)
   $("status").textContent = "ready";
+  // WebGL where there is a GPU, decided now that the page is up (RobotView.settleDrawing).
+  setTimeout(() => { $("drawing").value = view.settleDrawing(CONTROLLERS.map((c) => COLORS[c])); }, 0);
   if (restored) start(false);
   if (lesson) runLesson(lesson);
 }

@@ -167,10 +167,10 @@ function isSoftwareGl() {
 export const DRAWINGS = ["webgl", "2d"];
 
 export class RobotView {
+  // `drawing`: one of DRAWINGS; null starts with the 2-D canvas, and settleDrawing() (called
+  // once the page is interactive) moves to WebGL if it has a GPU.
   constructor(canvas, drawing = null) {
     this.canvas = canvas;
-    // Software WebGL: SwiftShader or llvmpipe (headless browsers, machines without a GPU).
-    this.software = isSoftwareGl();
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0xf4f6fa);
     this.camera = new THREE.PerspectiveCamera(45, 1, 0.1, 1000);
@@ -192,7 +192,7 @@ export class RobotView {
     this.traces = [];
     this.reference = null;
     this.resizer = new ResizeObserver(() => this.resize());
-    this.setDrawing(drawing ?? (this.software ? "2d" : "webgl"));
+    this.setDrawing(drawing ?? "2d");
     this.resetView();
     // Render on demand: only frames after a change (orbit, pose, path, size) are drawn.
     this.dirty = true;
@@ -203,6 +203,24 @@ export class RobotView {
       this.renderer.render(this.scene, this.camera);
     };
     requestAnimationFrame(loop);
+  }
+
+  // Whether WebGL runs in software here: SwiftShader or llvmpipe (headless browsers, machines
+  // without a GPU). Probed on first use: the probe takes a throwaway WebGL context (~25 ms of
+  // the page's start in software, so it is not on the way to the first screen).
+  get software() {
+    this.softwareGl ??= isSoftwareGl();
+    return this.softwareGl;
+  }
+
+  // The default drawing, once the page is up: WebGL where it has a GPU (with its shaders compiled
+  // up front, warmUp), unless a drawing was chosen meanwhile (setDrawing from the page).
+  // Returns the drawing.
+  settleDrawing(colors) {
+    if (this.chosen || this.software) return this.drawing;
+    this.setDrawing("webgl");
+    this.warmUp(colors);
+    return this.drawing;
   }
 
   // Draws the view with WebGL or a 2-D canvas (DRAWINGS). A canvas keeps the kind of context
@@ -321,7 +339,7 @@ export class RobotView {
   // a second (10 with WebGL in software) to leave the main thread free.
   showStates(states) {
     const now = performance.now();
-    if (now - (this.lastLive ?? 0) < (this.software && this.drawing === "webgl" ? 100 : 50)) return;
+    if (now - (this.lastLive ?? 0) < (this.drawing === "webgl" && this.software ? 100 : 50)) return;
     this.lastLive = now;
     this.dirty = true;
     states.forEach((s, i) => this.robots[i]?.pose(s[3], s[4]));

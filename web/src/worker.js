@@ -9,7 +9,8 @@
 //   {type: "swarm", controller, step, id}                  the swarm of one controller's step
 //                                                          (step null: the next one it runs)
 // Messages out:
-//   {type: "ready"} once loaded; {type: "progress", done, total, states}; {type: "result", runs}
+//   {type: "ready", timerResolutionUs} once loaded (the resolution of the clock that times the
+//   solver, µs); {type: "progress", done, total, states}; {type: "result", runs}
 //   when finished or paused; {type: "csv", id, text}; {type: "swarm", id, controller, step, trace}
 //   (trace: the step's generations as typed arrays, or null past the end); {type: "error", message}.
 import init, { JsExperiment } from "../pkg/cdcr_wasm.js";
@@ -33,7 +34,22 @@ let given;
 const module = new Promise((resolve) => { given = resolve; });
 const ready = module
   .then((m) => init(m ? { module_or_path: m } : undefined))
-  .then(() => postMessage({ type: "ready" }));
+  .then(() => postMessage({ type: "ready", timerResolutionUs: timerResolution() }));
+
+// The resolution of this worker's clock, µs, which times the solver (its times are rounded to
+// it): the least step of performance.now() seen over 3 ms, to the nearest of the usual
+// resolutions (5 µs cross-origin isolated, 100 µs otherwise). Measured here, off the page's
+// main thread, while the page starts.
+function timerResolution() {
+  let least = Infinity, last = performance.now();
+  const until = last + 3;
+  while (last < until) {
+    const now = performance.now();
+    if (now > last) { least = Math.min(least, now - last); last = now; }
+  }
+  const us = least * 1000;
+  return [1, 5, 10, 20, 50, 100, 1000].find((r) => r >= us * 0.9) ?? 1000;
+}
 
 // Yields to the event loop without the 4 ms clamp of nested timers.
 const channel = new MessageChannel();

@@ -184,10 +184,12 @@ test("compare= is de-duplicated and capped to the controllers the core has", asy
   await waitDone(page);
   assert.deepEqual(await rows(page), ["mpc", "pso-mpc"]);
   // The page's controllers are the core's (through the bindings).
-  const [core, boxes] = await page.evaluate(async () => [
-    (await import("./pkg/cdcr_wasm.js")).controllerNames(),
-    [...document.querySelectorAll("input[name=controller]")].map((b) => b.value),
-  ]);
+  const [core, boxes] = await page.evaluate(async () => {
+    // The core on its own (the page's is inside its bundle, dist/page.js).
+    const wasm = await import("./pkg/cdcr_wasm.js");
+    await wasm.default({ module_or_path: "./pkg/cdcr_wasm_bg.wasm" });
+    return [wasm.controllerNames(), [...document.querySelectorAll("input[name=controller]")].map((b) => b.value)];
+  });
   assert.deepEqual(boxes, core);
   await close();
   // 2,000 entries: one run, quickly.
@@ -346,7 +348,10 @@ test("a lesson's variants and the menu open without a reload; each variant's lin
   assert.deepEqual(await rows(page), ["qpso-mpc", "pso-mpc", "mpc"]);
   // The weights lesson: explore mode on; C × 100 is the paper's C times 100.
   const paperC = Number(await page.evaluate(async () => {
-    const { paperConfig } = await import("./pkg/cdcr_wasm.js");
+    // The core on its own (the page's is inside its bundle, dist/page.js).
+    const core = await import("./pkg/cdcr_wasm.js");
+    await core.default({ module_or_path: "./pkg/cdcr_wasm_bg.wasm" });
+    const { paperConfig } = core;
     return JSON.parse(paperConfig("circle", "qpso-mpc", "ideal", 0n)).controller.weights.increment[0];
   }));
   await page.goto(`${server.url}?lesson=weights&variant=1`);
@@ -472,5 +477,68 @@ test("errors to 3 significant figures (more only where controllers differ below 
   for (const a of cells) for (const b of cells) {
     if (a.metric === b.metric && a.metric !== "solver_time_median_us" && a.value !== b.value) assert.notEqual(a.text, b.text, `${a.metric}: ${a.value} and ${b.value}`);
   }
+  await close();
+});
+
+// ---- keyboard only -------------------------------------------------------------------------
+
+// What has the focus: its id, or what it is (a lesson link's lesson, a group's summary), and
+// whether a focus ring shows (an outline that is not `none`, or a box shadow).
+const focused = (page) => page.evaluate(() => {
+  const el = document.activeElement;
+  if (!el || el === document.body) return null;
+  const style = getComputedStyle(el);
+  const ring = (style.outlineStyle !== "none" && parseFloat(style.outlineWidth) > 0) || style.boxShadow !== "none";
+  const name = el.id
+    || (el.tagName === "SUMMARY" ? `summary:${el.parentElement.id}` : "")
+    || (el.matches("a[href^='?lesson=']") ? `lesson:${new URLSearchParams(el.getAttribute("href")).get("lesson")}` : "")
+    || (el.name ? `${el.name}=${el.value}` : "")
+    || `${el.tagName.toLowerCase()}:${el.textContent.trim().slice(0, 20)}`;
+  const box = el.getBoundingClientRect();
+  return { name, ring, visible: box.width > 0 && box.height > 0 };
+});
+
+test("keyboard only: Tab reaches the lessons, Run, Explore, the CSV picker and the form in reading order, each with a focus ring; Enter opens a lesson, Space turns Explore on", async () => {
+  const { page, errors, close } = await open();
+  const order = [];
+  for (let i = 0; i < 120; i++) {
+    await page.keyboard.press("Tab");
+    const f = await focused(page);
+    if (!f || order.some((o) => o.name === f.name)) break; // back at the start
+    order.push(f);
+  }
+  const names = order.map((o) => o.name);
+  const expected = ["paper-link", "summary:lesson-menu", "run", "step", "reset", "explore", "reset-view",
+    "recorded-file", "drawing", "task", "controller=qpso-mpc", "controller=mpc", "plant", "seed", "summary:group-params", "summary:group-plant", "share"];
+  let at = -1;
+  for (const name of expected) {
+    const i = names.indexOf(name);
+    assert.ok(i > at, `${name} is ${i < 0 ? "not reached by Tab" : `reached out of order (at ${i}, after ${names[at]})`}: ${names.join(", ")}`);
+    at = i;
+  }
+  const ringless = order.filter((o) => !o.ring).map((o) => o.name);
+  assert.deepEqual(ringless, [], `focused without a visible focus ring: ${ringless.join(", ")}`);
+  const unseen = order.filter((o) => !o.visible).map((o) => o.name);
+  assert.deepEqual(unseen, [], `focused but not on screen (zero size): ${unseen.join(", ")}`);
+
+  // The lesson menu by keyboard: Enter on its summary opens it, Tab goes to the first lesson,
+  // Enter opens that lesson.
+  await page.focus("#lesson-menu summary");
+  await page.keyboard.press("Enter");
+  assert.equal(await page.evaluate(() => document.getElementById("lesson-menu").open), true);
+  await page.keyboard.press("Tab");
+  const first = await focused(page);
+  assert.match(first.name, /^lesson:/, `after the open menu's summary, Tab went to ${first.name}`);
+  assert.ok(first.ring, "the lesson link shows no focus ring");
+  await page.keyboard.press("Enter");
+  await page.waitForFunction(() => !document.getElementById("lesson").hidden, null, { timeout: 10_000 });
+  assert.equal(new URL(page.url()).searchParams.get("lesson"), first.name.slice("lesson:".length));
+  await waitDone(page);
+
+  // Explore by keyboard: Space toggles it, and an edit typed into a field re-runs.
+  await page.focus("#explore");
+  await page.keyboard.press("Space");
+  assert.equal(await page.isChecked("#explore"), true);
+  assert.deepEqual(errors, []);
   await close();
 });

@@ -196,8 +196,12 @@ async function measure(browser, server, drawing, last) {
   }
 }
 
-// index.html as it was before the page was made light: [now, then].
+// index.html as it was before the page was made light: [now, then]. (Its modules are today's
+// src/, unbundled: the same code, as the browser loaded it then.)
 const BEFORE = [
+  ['<script type="module" src="./dist/page.js"></script>', '<script type="module" src="./src/main.js"></script>'],
+  ['<link rel="preload" href="./pkg/cdcr_wasm_bg.wasm" as="fetch" type="application/wasm" crossorigin>\n', ""],
+  ['<script type="module" async src="./src/boot.js">', '<script type="module" src="./src/boot.js">'],
   ['href="./dist/uPlot.min.css"', 'href="./node_modules/uplot/dist/uPlot.min.css"'],
   ['"three": "./dist/three.module.min.js"', '"three": "./node_modules/three/build/three.module.js"'],
   ['"three/addons/": "./dist/three/addons/"', '"three/addons/": "./node_modules/three/examples/jsm/"'],

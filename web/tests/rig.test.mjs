@@ -235,7 +235,7 @@ async function barAtBottom(p) {
   return bar;
 }
 
-test("the E-STOP bar stays on screen at the bottom of the page; its E-STOP latches the e-stop, a viewer's too", { skip }, async () => {
+test("the E-STOP bar stays on screen at the bottom of the page; its E-STOP latches the e-stop, a viewer's too (by keyboard)", { skip }, async () => {
   assert.equal((await rigState()).role, "operator");
   const bar = await barAtBottom(page);
   console.log(`E-STOP bar at 1400×1300: ${bar.height.toFixed(1)} px high`);
@@ -268,7 +268,21 @@ test("the E-STOP bar stays on screen at the bottom of the page; its E-STOP latch
   assert.match(small.operator, /^operator: client \d+$/);
   assert.notEqual(small.operator, `operator: client ${await phone.evaluate(() => window.cdcrRig.clientId)}`);
   const viewerId = await phone.evaluate(() => window.cdcrRig.clientId);
-  await phone.click("#rig-bar-estop");
+  // By keyboard alone: the bar comes after the page's content in the Tab order, so Tab from
+  // the page's last controls (the plot chooser of Export PNG) reaches its E-STOP, which shows a focus ring; Enter
+  // presses it.
+  await phone.focus("#png-plot");
+  let focus = null;
+  for (let i = 0; i < 5 && focus?.id !== "rig-bar-estop"; i++) {
+    await phone.keyboard.press("Tab");
+    focus = await phone.evaluate(() => {
+      const el = document.activeElement;
+      const style = getComputedStyle(el);
+      return { id: el.id, ring: style.outlineStyle !== "none" && parseFloat(style.outlineWidth) > 0 };
+    });
+  }
+  assert.deepEqual(focus, { id: "rig-bar-estop", ring: true });
+  await phone.keyboard.press("Enter");
   await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "true", null, { timeout: 2_000 });
   await phone.waitForFunction((id) => document.getElementById("rig-bar-banner").textContent.startsWith(`E-STOP latched: e-stop command by client ${id}.`), viewerId, { timeout: 2_000 });
   const phoneLatched = await barAtBottom(phone);
