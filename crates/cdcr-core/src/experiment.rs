@@ -172,6 +172,24 @@ pub struct ExperimentConfig {
 impl ExperimentConfig {
     /// The paper's setting for `task` with `controller`: the task's sampling period and natural
     /// duration, Table 1 parameters, on `plant`.
+    ///
+    /// ```
+    /// use cdcr_core::experiment::{self, ControllerSpec, ExperimentConfig};
+    /// use cdcr_core::plant::PlantConfig;
+    /// use cdcr_core::trajectory::Task;
+    ///
+    /// // Simulation 2 (eq 30, the circle) with QPSO-MPC on the ideal robot, seed 0.
+    /// let qpso = ControllerSpec::from_name("qpso-mpc").unwrap();
+    /// let config = ExperimentConfig::paper(Task::Circle, qpso, PlantConfig::ideal(), 0);
+    /// let (log, metrics) = experiment::run(&config, &mut experiment::no_clock).unwrap();
+    /// assert_eq!(log.records.len(), 125); // 2π s at T = 0.05 s
+    /// // It starts straight, far from the circle, and ends on it.
+    /// assert!(metrics.final_error_cm < 0.01, "{metrics:?}");
+    /// // The same configuration, saved and read back, replays bit for bit.
+    /// let again = ExperimentConfig::from_json(&config.to_json()).unwrap();
+    /// let (replayed, _) = experiment::run(&again, &mut experiment::no_clock).unwrap();
+    /// assert_eq!(replayed.digest(), log.digest());
+    /// ```
     #[must_use]
     pub fn paper(task: Task, controller: ControllerSpec, plant: PlantConfig, seed: u64) -> Self {
         Self {
@@ -195,6 +213,19 @@ impl ExperimentConfig {
     ///
     /// # Errors
     /// [`ConfigError`] naming the problem: malformed JSON, a wrong version, an invalid value.
+    ///
+    /// ```
+    /// use cdcr_core::experiment::{ControllerSpec, ExperimentConfig};
+    /// use cdcr_core::plant::PlantConfig;
+    /// use cdcr_core::trajectory::Task;
+    ///
+    /// let mpc = ControllerSpec::from_name("mpc").unwrap();
+    /// let config = ExperimentConfig::paper(Task::Spiral, mpc, PlantConfig::lab(), 7);
+    /// assert_eq!(ExperimentConfig::from_json(&config.to_json()).unwrap(), config);
+    /// // A field the format does not have is refused, not ignored.
+    /// let typo = config.to_json().replacen("\"seed\"", "\"sede\"", 1);
+    /// assert!(ExperimentConfig::from_json(&typo).is_err());
+    /// ```
     pub fn from_json(text: &str) -> Result<Self, ConfigError> {
         let version: VersionProbe =
             serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?;

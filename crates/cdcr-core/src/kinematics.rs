@@ -264,6 +264,21 @@ pub fn orientation(joint: JointState) -> Matrix3<f64> {
 
 /// Tip position in the base frame, cm (eq 6, scaled by the length `l` that the printed equation
 /// omits): `(l·cos α·g(θ), l·sin α·g(θ), l·h(θ))`.
+///
+/// ```
+/// use cdcr_core::kinematics::tip_position;
+/// use cdcr_core::{JointState, RobotGeometry};
+///
+/// let robot = RobotGeometry::default(); // the paper's 30 cm section
+/// // Straight, the tip is on the z axis at the section's length.
+/// let straight = tip_position(&robot, JointState::new(0.0, 0.0));
+/// assert!((straight.z - 30.0).abs() < 1e-12 && straight.x.abs() < 1e-12);
+/// // Bent by a quarter turn towards +y (α = π/2): an arc of radius l/θ, so the tip is at
+/// // (0, l/θ, l/θ) with l/θ = 30/(π/2) ≈ 19.1 cm.
+/// let bent = tip_position(&robot, JointState::new(core::f64::consts::FRAC_PI_2, core::f64::consts::FRAC_PI_2));
+/// let r = 30.0 / core::f64::consts::FRAC_PI_2;
+/// assert!(bent.x.abs() < 1e-12 && (bent.y - r).abs() < 1e-12 && (bent.z - r).abs() < 1e-12);
+/// ```
 #[must_use]
 pub fn tip_position(geometry: &RobotGeometry, joint: JointState) -> Vector3<f64> {
     let shape = ShapeTerms::at(joint.theta);
@@ -305,6 +320,21 @@ pub fn joint_from_pose(rotation: &Matrix3<f64>, position: &Vector3<f64>) -> Join
 /// only reaches a surface of task space; for a point off it this returns the configuration with
 /// the same direction from the base (not the nearest one: that is [`nearest_reachable`]), and
 /// [`reach_error`] says how far off the point was.
+///
+/// ```
+/// use cdcr_core::kinematics::{inverse_kinematics, reach_error, tip_position};
+/// use cdcr_core::nalgebra::Vector3;
+/// use cdcr_core::{JointState, RobotGeometry};
+///
+/// let robot = RobotGeometry::default();
+/// let joint = JointState::new(1.2, -0.7);
+/// // A reachable tip position gives back the joint state it came from.
+/// let back = inverse_kinematics(&tip_position(&robot, joint));
+/// assert!((back.theta - 1.2).abs() < 1e-12 && (back.alpha + 0.7).abs() < 1e-12);
+/// // A point off the reachable surface: the same direction, and how far off it was.
+/// let off = Vector3::new(5.0, 0.0, 10.0);
+/// assert!(reach_error(&robot, &off) > 1.0);
+/// ```
 #[must_use]
 pub fn inverse_kinematics(position: &Vector3<f64>) -> JointState {
     let rho = libm::hypot(position.x, position.y);

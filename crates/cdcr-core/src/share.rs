@@ -117,6 +117,22 @@ fn base(
 }
 
 /// Encodes `config` as a URL query (without the leading `?`).
+///
+/// ```
+/// use cdcr_core::experiment::{ControllerSpec, ExperimentConfig};
+/// use cdcr_core::plant::PlantConfig;
+/// use cdcr_core::share::{from_query, to_query};
+/// use cdcr_core::trajectory::Task;
+///
+/// let pso = ControllerSpec::from_name("pso-mpc").unwrap();
+/// let mut config = ExperimentConfig::paper(Task::Cardioid, pso, PlantConfig::lab(), 3);
+/// config.swarm_seed = Some(11);
+/// // A paper setting is a short link: only what differs from the preset is spelled out.
+/// let query = to_query(&config);
+/// assert!(query.contains("task=cardioid") && query.contains("plant=lab"), "{query}");
+/// // Whoever opens it gets the same experiment (a whole URL is read too).
+/// assert_eq!(from_query(&format!("https://example.org/cdcr/?{query}")).unwrap(), config);
+/// ```
 #[must_use]
 pub fn to_query(config: &ExperimentConfig) -> String {
     let plant = preset_name(&config.plant);
