@@ -26,6 +26,8 @@
 //! or a controller error ends a run with a controlled stop. Motion stops by itself when the
 //! operator's [`Watchdog`] runs out.
 
+mod timing;
+
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -39,11 +41,11 @@ use tokio::sync::{oneshot, watch};
 
 use crate::lease::ClientId;
 use crate::protocol::{
-    ErrorCode, Event, ImuStatus, LoopStatus, Mode, RunProgress, ServoStatus, SolverStatus,
-    Telemetry,
+    ErrorCode, Event, ImuStatus, Mode, RunProgress, ServoStatus, SolverStatus, Telemetry,
 };
 use crate::runlog::{LogEntry, RunLogWriter, SampleRow, unix_now};
 use crate::safety::{SafetyError, SafetyPolicy, Watchdog};
+use timing::Timing;
 
 /// The share of the period the loop waits for the step's plan; what is left is for sending it.
 pub const PLAN_SHARE: f64 = 0.7;
@@ -357,107 +359,6 @@ impl ControlHandle {
     }
 }
 
-/// Lateness and work-time histogram: 1 µs bins to 1 ms, 10 µs to 11 ms, 1 ms to 1 s.
-#[derive(Clone, Debug)]
-struct Histogram {
-    bins: Vec<u64>,
-    count: u64,
-    max_us: f64,
-}
-
-impl Histogram {
-    const BINS: usize = 1000 + 1000 + 990 + 1;
-
-    fn new() -> Self {
-        Self {
-            bins: vec![0; Self::BINS],
-            count: 0,
-            max_us: 0.0,
-        }
-    }
-
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-    fn bin(us: f64) -> usize {
-        let us = us.max(0.0);
-        if us < 1000.0 {
-            us as usize
-        } else if us < 11_000.0 {
-            1000 + ((us - 1000.0) / 10.0) as usize
-        } else if us < 1_001_000.0 {
-            2000 + ((us - 11_000.0) / 1000.0) as usize
-        } else {
-            Self::BINS - 1
-        }
-    }
-
-    #[allow(clippy::cast_precision_loss)]
-    fn bin_floor(bin: usize) -> f64 {
-        if bin < 1000 {
-            bin as f64
-        } else if bin < 2000 {
-            1000.0 + 10.0 * (bin - 1000) as f64
-        } else {
-            11_000.0 + 1000.0 * (bin - 2000) as f64
-        }
-    }
-
-    fn record(&mut self, us: f64) {
-        self.bins[Self::bin(us)] += 1;
-        self.count += 1;
-        self.max_us = self.max_us.max(us);
-    }
-
-    /// The `q` quantile, to the bin's lower edge, µs.
-    #[allow(
-        clippy::cast_precision_loss,
-        clippy::cast_possible_truncation,
-        clippy::cast_sign_loss
-    )]
-    fn quantile(&self, q: f64) -> f64 {
-        if self.count == 0 {
-            return 0.0;
-        }
-        let rank = ((self.count as f64 * q).ceil() as u64).max(1);
-        let mut seen = 0;
-        for (i, &n) in self.bins.iter().enumerate() {
-            seen += n;
-            if seen >= rank {
-                return Self::bin_floor(i).min(self.max_us);
-            }
-        }
-        self.max_us
-    }
-}
-
-#[derive(Debug)]
-struct Timing {
-    late: Histogram,
-    busy: Histogram,
-    ticks: u64,
-    misses: u64,
-    last_late_us: f64,
-    last_busy_us: f64,
-    status: LoopStatus,
-}
-
-impl Timing {
-    fn status(&mut self, period: f64) -> LoopStatus {
-        // Quantiles scan the histogram: refresh them a few times a second, not every tick.
-        if self.ticks % 16 == 1 || self.status.ticks == 0 {
-            self.status.late_p50_us = self.late.quantile(0.5);
-            self.status.late_p99_us = self.late.quantile(0.99);
-            self.status.busy_p99_us = self.busy.quantile(0.99);
-        }
-        self.status.period_s = period;
-        self.status.ticks = self.ticks;
-        self.status.deadline_misses = self.misses;
-        self.status.late_us = self.last_late_us;
-        self.status.late_max_us = self.late.max_us;
-        self.status.busy_us = self.last_busy_us;
-        self.status
-    }
-}
-
 // ---------------------------------------------------------------------------------------------
 // The planner thread
 
@@ -761,18 +662,7 @@ pub fn spawn(
                 activity: Activity::Idle,
                 pending_start: None,
                 deadline: Instant::now(),
-                timing: Timing {
-                    late: Histogram::new(),
-                    busy: Histogram::new(),
-                    ticks: 0,
-                    misses: 0,
-                    last_late_us: 0.0,
-                    last_busy_us: 0.0,
-                    status: LoopStatus {
-                        realtime,
-                        ..LoopStatus::default()
-                    },
-                },
+                timing: Timing::new(realtime),
                 fault: None,
                 tick: 0,
                 last_sample: None,
@@ -807,7 +697,7 @@ impl ControlLoop {
             }
             let woke = Instant::now();
             let late = woke.saturating_duration_since(self.deadline);
-            self.timing.last_late_us = micros(late);
+            self.timing.woke(late);
             // Whatever happened before (a late tick too): the inbox first.
             if !self.drain_inbox() {
                 break;
@@ -818,18 +708,10 @@ impl ControlLoop {
             }
             let done = Instant::now();
             let busy = done.saturating_duration_since(woke);
-            self.timing.last_busy_us = micros(busy);
-            self.timing.late.record(micros(late));
-            self.timing.busy.record(micros(busy));
-            self.timing.ticks += 1;
             self.tick += 1;
             let next = self.deadline + Duration::from_secs_f64(self.period);
-            if done > next {
-                self.timing.misses += 1;
-                self.deadline = done;
-            } else {
-                self.deadline = next;
-            }
+            self.timing.worked(busy, done > next);
+            self.deadline = if done > next { done } else { next };
             self.publish(report);
         }
         self.shutdown();
@@ -1615,9 +1497,9 @@ impl ControlLoop {
             solver_us: plan.solver_time * 1e6,
             iterations: plan.iterations,
             cost: plan.cost,
-            late_us: self.timing.last_late_us,
+            late_us: self.timing.last_late_us(),
             busy_us: micros(started.elapsed()),
-            deadline_misses: self.timing.misses,
+            deadline_misses: self.timing.misses(),
         })));
         let finished = run.run.is_finished();
         let report = TickReport {
@@ -1816,21 +1698,5 @@ mod tests {
         assert!(handle.thread.join().is_err(), "the loop panicked");
         assert!(estopped.load(Ordering::SeqCst), "and e-stopped the rig");
         assert!(shared.estop_latched.load(Ordering::SeqCst));
-    }
-
-    #[test]
-    fn the_histogram_finds_quantiles() {
-        let mut h = Histogram::new();
-        for us in 0..1000 {
-            h.record(f64::from(us));
-        }
-        assert_eq!(h.quantile(0.5), 499.0);
-        assert_eq!(h.quantile(0.99), 989.0);
-        h.record(5000.0);
-        h.record(50_000.0);
-        assert_eq!(h.max_us, 50_000.0);
-        assert_eq!(h.quantile(1.0), 50_000.0);
-        assert_eq!(Histogram::bin_floor(Histogram::bin(5_005.0)), 5_000.0);
-        assert_eq!(Histogram::bin(1e9), Histogram::BINS - 1);
     }
 }
