@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use cdcr_bridge::lease::{STRONG_TOKEN_BITS, Token};
 use cdcr_bridge::rig_select::{RigOptions, open_rig};
+use cdcr_bridge::runlog::{Retention, parse_size};
 use cdcr_bridge::{Bridge, BridgeConfig};
 use clap::Parser;
 
@@ -35,6 +36,14 @@ struct Args {
     /// The run log (SQLite).
     #[arg(long, default_value = "cdcr-runs.sqlite")]
     db: PathBuf,
+    /// Keep only the newest N runs of the run log (at start-up and after each run the oldest
+    /// are deleted; the newest and a run in progress never). Default: every run.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    keep_runs: Option<u64>,
+    /// Keep the run log's data under SIZE bytes, deleting the oldest runs: a number with K, M,
+    /// G, T (powers of 1024) or KB, MB, GB, TB (powers of 1000), e.g. 500M. Default: no limit.
+    #[arg(long, value_name = "SIZE", value_parser = parse_size)]
+    max_db_size: Option<u64>,
     /// Stop the rig and release the lease when the operator is silent this long, ms.
     #[arg(long, default_value_t = 300)]
     heartbeat_timeout_ms: u64,
@@ -149,6 +158,10 @@ async fn serve(args: Args) -> Result<(), String> {
     let mut config = BridgeConfig::new(token.clone());
     config.bind = args.bind;
     config.db = args.db.clone();
+    config.retention = Retention {
+        keep_runs: args.keep_runs,
+        max_bytes: args.max_db_size,
+    };
     config.web_dir = Some(args.web_dir.clone());
     config.heartbeat_timeout = Duration::from_millis(args.heartbeat_timeout_ms);
     config.telemetry_hz = args.telemetry_hz;
@@ -279,6 +292,32 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("cdcr-bridge: {e}");
             ExitCode::from(2)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn retention_flags_parse() {
+        let args = Args::try_parse_from(["cdcr-bridge", "--keep-runs", "3", "--max-db-size", "2G"])
+            .unwrap();
+        assert_eq!(args.keep_runs, Some(3));
+        assert_eq!(args.max_db_size, Some(2 * 1024 * 1024 * 1024));
+        let args = Args::try_parse_from(["cdcr-bridge", "--max-db-size", "500MB"]).unwrap();
+        assert_eq!(args.max_db_size, Some(500_000_000));
+        let args = Args::try_parse_from(["cdcr-bridge"]).unwrap();
+        assert_eq!((args.keep_runs, args.max_db_size), (None, None));
+        for bad in [
+            ["--max-db-size", "2X"],
+            ["--max-db-size", "1.5G"],
+            ["--max-db-size", "0"],
+            ["--keep-runs", "0"],
+        ] {
+            let e = Args::try_parse_from(["cdcr-bridge", bad[0], bad[1]]).unwrap_err();
+            assert_eq!(e.kind(), clap::error::ErrorKind::ValueValidation, "{bad:?}");
         }
     }
 }

@@ -7,6 +7,10 @@
 //! committed transaction survives the process dying; a power cut may lose the last commits).
 //! Readers ([`list_runs`], [`export_csv`]) open their own connections, which WAL lets read
 //! while the writer writes.
+//!
+//! A [`Retention`] (`--keep-runs`, `--max-db-size`) bounds the log: at start-up and after each
+//! run ends the writer deletes the oldest runs with their samples and events, in one
+//! transaction, never the newest run nor a run in progress ([`RunLog::prune`]).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -25,6 +29,9 @@ pub const COMMIT_INTERVAL: Duration = Duration::from_millis(200);
 /// Entries the writer's queue holds; past that, samples are counted as lost (the disk is
 /// stalled far beyond anything a commit needs).
 pub const QUEUE_CAPACITY: usize = 1 << 16;
+
+/// How long a connection waits for a lock another holds.
+const BUSY_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// The schema's version, in `meta`.
 pub const SCHEMA_VERSION: u32 = 1;
@@ -94,6 +101,9 @@ pub enum RunLogError {
     /// The writer thread could not be started.
     #[error("run log writer thread: {0}")]
     Thread(std::io::Error),
+    /// The writer thread has stopped (a request it should have answered was not).
+    #[error("run log {0}: the writer has stopped")]
+    Stopped(PathBuf),
 }
 
 /// One control step of a run.
@@ -277,6 +287,8 @@ impl RunLogWriter {
 #[derive(Debug)]
 enum Message {
     Entry(LogEntry),
+    /// Commit, prune with this retention, answer.
+    Prune(Retention, SyncSender<rusqlite::Result<PruneReport>>),
     /// Commit and end, whoever still holds a writer.
     Close,
 }
@@ -285,6 +297,7 @@ enum Message {
 #[derive(Debug)]
 pub struct RunLog {
     path: PathBuf,
+    retention: Retention,
     writer: RunLogWriter,
     thread: Option<JoinHandle<()>>,
 }
@@ -353,18 +366,39 @@ fn insert_sample_sql() -> String {
 
 impl RunLog {
     /// Opens (creating if needed) the database at `path`, marks runs a previous bridge left
-    /// `running` as `interrupted`, and starts the writer thread.
+    /// `running` as `interrupted`, and starts the writer thread; keeps every run.
     ///
     /// # Errors
     /// [`RunLogError`] if the file cannot be opened or has a newer schema.
     pub fn open(path: &Path) -> Result<Self, RunLogError> {
+        Self::open_with(path, Retention::KEEP_ALL)
+    }
+
+    /// [`open`](Self::open), then prunes the log to `retention` (logging what it deleted),
+    /// and again after each run ends.
+    ///
+    /// # Errors
+    /// [`RunLogError`] if the file cannot be opened, has a newer schema or cannot be pruned.
+    pub fn open_with(path: &Path, retention: Retention) -> Result<Self, RunLogError> {
         let err = sqlite(path);
         let conn = Connection::open(path).map_err(&err)?;
+        // A new file is made with incremental auto-vacuum, so that pruning can give the space
+        // back to the file system; an existing file keeps its mode (only a VACUUM changes it).
+        let pages: i64 = conn
+            .query_row("PRAGMA page_count", [], |r| r.get(0))
+            .map_err(&err)?;
+        if pages == 0 {
+            conn.pragma_update(None, "auto_vacuum", "INCREMENTAL")
+                .map_err(&err)?;
+        }
         conn.pragma_update(None, "journal_mode", "WAL")
+            .map_err(&err)?;
+        // After a checkpoint, a WAL file grown past this (by a large prune) is cut back to it.
+        conn.pragma_update(None, "journal_size_limit", WAL_SIZE_LIMIT)
             .map_err(&err)?;
         conn.pragma_update(None, "synchronous", "NORMAL")
             .map_err(&err)?;
-        conn.busy_timeout(Duration::from_secs(5)).map_err(&err)?;
+        conn.busy_timeout(BUSY_TIMEOUT).map_err(&err)?;
         conn.execute_batch(SCHEMA).map_err(&err)?;
         conn.execute_batch(&samples_table()).map_err(&err)?;
         let found: Option<String> = conn
@@ -415,6 +449,8 @@ impl RunLog {
         let max_id: i64 = conn
             .query_row("SELECT COALESCE(MAX(id), 0) FROM runs", [], |r| r.get(0))
             .map_err(&err)?;
+        let report = prune(&conn, path, retention, None).map_err(&err)?;
+        log_prune(path, retention, &report);
         let (tx, rx) = std::sync::mpsc::sync_channel(QUEUE_CAPACITY);
         let writer = RunLogWriter {
             tx,
@@ -423,15 +459,41 @@ impl RunLog {
             lost: Arc::new(AtomicU64::new(0)),
         };
         let thread_path = path.to_owned();
+        let current_run = Arc::clone(&writer.current_run);
         let thread = std::thread::Builder::new()
             .name("cdcr-runlog".into())
-            .spawn(move || write_loop(&conn, &thread_path, &rx))
+            .spawn(move || write_loop(&conn, &thread_path, &rx, retention, &current_run))
             .map_err(RunLogError::Thread)?;
         Ok(Self {
             path: path.to_owned(),
+            retention,
             writer,
             thread: Some(thread),
         })
+    }
+
+    /// What the log keeps (pruned to at start-up and after each run).
+    #[must_use]
+    pub fn retention(&self) -> Retention {
+        self.retention
+    }
+
+    /// Prunes the log to `retention` now, on the writer thread (after committing what is
+    /// queued), and logs what it deleted; the run in progress and the newest run are kept.
+    ///
+    /// # Errors
+    /// [`RunLogError::Sqlite`], or [`RunLogError::Stopped`] if the writer thread has ended.
+    pub fn prune(&self, retention: Retention) -> Result<PruneReport, RunLogError> {
+        let (reply, answer) = std::sync::mpsc::sync_channel(1);
+        let stopped = || RunLogError::Stopped(self.path.clone());
+        self.writer
+            .tx
+            .send(Message::Prune(retention, reply))
+            .map_err(|_| stopped())?;
+        answer
+            .recv()
+            .map_err(|_| stopped())?
+            .map_err(sqlite(&self.path))
     }
 
     /// The database file.
@@ -467,7 +529,13 @@ impl Drop for RunLog {
     }
 }
 
-fn write_loop(conn: &Connection, path: &Path, rx: &Receiver<Message>) {
+fn write_loop(
+    conn: &Connection,
+    path: &Path,
+    rx: &Receiver<Message>,
+    retention: Retention,
+    current_run: &AtomicI64,
+) {
     let insert_sample = insert_sample_sql();
     let mut open_transaction = false;
     let mut last_commit = Instant::now();
@@ -506,6 +574,25 @@ fn write_loop(conn: &Connection, path: &Path, rx: &Receiver<Message>) {
                 if urgent || last_commit.elapsed() >= COMMIT_INTERVAL {
                     commit(&mut open_transaction, &mut last_commit);
                 }
+                if matches!(entry, LogEntry::RunFinished { .. }) && !retention.keeps_everything() {
+                    // A run ended (and is committed, being urgent): the oldest may go.
+                    let in_progress = Some(current_run.load(Ordering::Relaxed)).filter(|&r| r > 0);
+                    match prune(conn, path, retention, in_progress) {
+                        Ok(report) => log_prune(path, retention, &report),
+                        Err(e) => {
+                            tracing::error!(path = %path.display(), "run log prune failed: {e}")
+                        }
+                    }
+                }
+            }
+            Ok(Message::Prune(asked, reply)) => {
+                commit(&mut open_transaction, &mut last_commit);
+                let in_progress = Some(current_run.load(Ordering::Relaxed)).filter(|&r| r > 0);
+                let report = prune(conn, path, asked, in_progress);
+                if let Ok(report) = &report {
+                    log_prune(path, asked, report);
+                }
+                let _ = reply.send(report);
             }
             Err(RecvTimeoutError::Timeout) => commit(&mut open_transaction, &mut last_commit),
             Ok(Message::Close) | Err(RecvTimeoutError::Disconnected) => {
@@ -607,6 +694,384 @@ fn write_entry(conn: &Connection, insert_sample: &str, entry: &LogEntry) -> rusq
     Ok(())
 }
 
+/// After a checkpoint, a write-ahead log grown past this is cut back to it, bytes.
+const WAL_SIZE_LIMIT: i64 = 8 << 20;
+
+/// How much of the run log to keep (`--keep-runs`, `--max-db-size`); the default keeps
+/// everything. Both bounds may be given; the oldest runs go first. The newest run and a run in
+/// progress are never deleted, whatever the bounds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Retention {
+    /// Keep the newest this many runs (at least 1), the run in progress counted.
+    pub keep_runs: Option<u64>,
+    /// Keep the database's used bytes ([`Storage::used_bytes`]) at most this.
+    pub max_bytes: Option<u64>,
+}
+
+impl Retention {
+    /// Keep every run.
+    pub const KEEP_ALL: Self = Self {
+        keep_runs: None,
+        max_bytes: None,
+    };
+
+    /// Whether nothing is ever pruned.
+    #[must_use]
+    pub fn keeps_everything(&self) -> bool {
+        self.keep_runs.is_none() && self.max_bytes.is_none()
+    }
+}
+
+impl std::fmt::Display for Retention {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match (self.keep_runs, self.max_bytes) {
+            (None, None) => write!(f, "every run"),
+            (Some(n), None) => write!(f, "the newest {n} runs"),
+            (None, Some(b)) => write!(f, "at most {b} bytes"),
+            (Some(n), Some(b)) => write!(f, "the newest {n} runs in at most {b} bytes"),
+        }
+    }
+}
+
+/// A database's auto-vacuum mode (`PRAGMA auto_vacuum`), fixed when its first table is made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AutoVacuum {
+    /// Deleted pages stay in the file, on its free list, and are reused by later writes: the
+    /// file does not shrink (run logs made before retention existed).
+    None,
+    /// The file shrinks at every commit.
+    Full,
+    /// The file shrinks when asked (`PRAGMA incremental_vacuum`, which pruning does): run logs
+    /// this bridge creates.
+    Incremental,
+}
+
+/// How big the run log is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Storage {
+    /// Bytes a page.
+    pub page_size: u64,
+    /// Pages in the database (`PRAGMA page_count`, the write-ahead log's included).
+    pub pages: u64,
+    /// Of which free (`PRAGMA freelist_count`): deleted, reusable.
+    pub free_pages: u64,
+    /// The auto-vacuum mode.
+    pub auto_vacuum: AutoVacuum,
+    /// The database file's length on disk, bytes.
+    pub file_bytes: u64,
+    /// The write-ahead log's (`-wal`) length on disk, bytes.
+    pub wal_bytes: u64,
+}
+
+impl Storage {
+    /// The bytes the data takes: `(page_count − freelist_count)·page_size`. This is what
+    /// `--max-db-size` bounds; free pages are not counted, since later runs reuse them.
+    #[must_use]
+    pub fn used_bytes(&self) -> u64 {
+        self.pages.saturating_sub(self.free_pages) * self.page_size
+    }
+}
+
+fn storage_of(conn: &Connection, path: &Path) -> rusqlite::Result<Storage> {
+    let get = |pragma: &str| {
+        conn.query_row(&format!("PRAGMA {pragma}"), [], |r| r.get::<_, i64>(0))
+            .map(|v| u64::try_from(v).unwrap_or(0))
+    };
+    let auto_vacuum = match get("auto_vacuum")? {
+        1 => AutoVacuum::Full,
+        2 => AutoVacuum::Incremental,
+        _ => AutoVacuum::None,
+    };
+    let (file_bytes, wal_bytes) = disk_bytes(path);
+    Ok(Storage {
+        page_size: get("page_size")?,
+        pages: get("page_count")?,
+        free_pages: get("freelist_count")?,
+        auto_vacuum,
+        file_bytes,
+        wal_bytes,
+    })
+}
+
+/// The database file's and its write-ahead log's lengths, bytes (0 for a missing file).
+fn disk_bytes(path: &Path) -> (u64, u64) {
+    let len = |p: &Path| std::fs::metadata(p).map_or(0, |m| m.len());
+    let mut wal = path.as_os_str().to_owned();
+    wal.push("-wal");
+    (len(path), len(Path::new(&wal)))
+}
+
+/// The run log's size at `path`, read through a connection of its own.
+///
+/// # Errors
+/// [`RunLogError::Sqlite`].
+pub fn storage(path: &Path) -> Result<Storage, RunLogError> {
+    let conn = open_reader(path)?;
+    storage_of(&conn, path).map_err(sqlite(path))
+}
+
+/// What one pruning did.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct PruneReport {
+    /// The runs deleted, oldest first.
+    pub deleted: Vec<i64>,
+    /// Their samples.
+    pub samples_deleted: u64,
+    /// [`Storage::used_bytes`] before and after.
+    pub used_before: u64,
+    /// See `used_before`.
+    pub used_after: u64,
+    /// The database file and its write-ahead log on disk before and after, bytes.
+    pub disk_before: u64,
+    /// See `disk_before`.
+    pub disk_after: u64,
+    /// Still over `max_bytes` with nothing left that may be deleted.
+    pub over_limit: bool,
+    /// How long it took.
+    pub elapsed: Duration,
+}
+
+impl PruneReport {
+    /// The used bytes the deleted runs took.
+    #[must_use]
+    pub fn freed_bytes(&self) -> u64 {
+        self.used_before.saturating_sub(self.used_after)
+    }
+}
+
+/// Deletes the oldest runs (with their samples and events) beyond `retention`, in one
+/// transaction; never a run `running` in the database, nor `in_progress`, nor the newest. Then,
+/// in a file with incremental auto-vacuum, gives the freed pages back to the file system.
+fn prune(
+    conn: &Connection,
+    path: &Path,
+    retention: Retention,
+    in_progress: Option<i64>,
+) -> rusqlite::Result<PruneReport> {
+    let started = Instant::now();
+    let before = storage_of(conn, path)?;
+    let mut report = PruneReport {
+        used_before: before.used_bytes(),
+        used_after: before.used_bytes(),
+        disk_before: before.file_bytes + before.wal_bytes,
+        disk_after: before.file_bytes + before.wal_bytes,
+        ..PruneReport::default()
+    };
+    if retention.keeps_everything() {
+        return Ok(report);
+    }
+    let tx = rusqlite::Transaction::new_unchecked(conn, rusqlite::TransactionBehavior::Immediate)?;
+    let (total, newest): (i64, Option<i64>) =
+        tx.query_row("SELECT COUNT(*), MAX(id) FROM runs", [], |r| {
+            Ok((r.get(0)?, r.get(1)?))
+        })?;
+    // Run ids start at 1: 0 stands for none.
+    let candidates: Vec<i64> = tx
+        .prepare(
+            "SELECT id FROM runs WHERE status != 'running' AND id != ?1 AND id != ?2 ORDER BY id",
+        )?
+        .query_map(
+            params![newest.unwrap_or(0), in_progress.unwrap_or(0)],
+            |r| r.get(0),
+        )?
+        .collect::<Result<_, _>>()?;
+    let mut candidates = candidates.into_iter();
+    if let Some(keep) = retention.keep_runs {
+        let excess = u64::try_from(total)
+            .unwrap_or(0)
+            .saturating_sub(keep.max(1));
+        for id in candidates
+            .by_ref()
+            .take(usize::try_from(excess).unwrap_or(usize::MAX))
+        {
+            report.samples_deleted += delete_run(&tx, id)?;
+            report.deleted.push(id);
+        }
+    }
+    if let Some(limit) = retention.max_bytes {
+        // Measured inside the transaction: its deletions are counted.
+        while storage_of(&tx, path)?.used_bytes() > limit {
+            let Some(id) = candidates.next() else {
+                report.over_limit = true;
+                break;
+            };
+            report.samples_deleted += delete_run(&tx, id)?;
+            report.deleted.push(id);
+        }
+    }
+    tx.commit()?;
+    if !report.deleted.is_empty() {
+        if before.auto_vacuum == AutoVacuum::Incremental {
+            // It frees a page a step (a row each): stepped to its end.
+            let mut vacuum = conn.prepare("PRAGMA incremental_vacuum")?;
+            let mut steps = vacuum.query([])?;
+            while steps.next()?.is_some() {}
+        }
+        // The deletions went through the write-ahead log (each emptied page once): a complete
+        // checkpoint cuts the database file to its new length and the log to nothing. Without
+        // waiting: a reader in the way leaves that to the automatic checkpoints (and the log's
+        // length to `WAL_SIZE_LIMIT`).
+        conn.busy_timeout(Duration::ZERO)?;
+        let checkpoint = conn.query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |r| {
+            r.get::<_, i64>(0)
+        });
+        conn.busy_timeout(BUSY_TIMEOUT)?;
+        match checkpoint {
+            Ok(0) => {}
+            Ok(_) => {
+                tracing::debug!(path = %path.display(), "run log: checkpoint after pruning blocked by a reader")
+            }
+            Err(e) => {
+                tracing::debug!(path = %path.display(), "run log: checkpoint after pruning: {e}")
+            }
+        }
+    }
+    let after = storage_of(conn, path)?;
+    report.used_after = after.used_bytes();
+    report.disk_after = after.file_bytes + after.wal_bytes;
+    report.elapsed = started.elapsed();
+    Ok(report)
+}
+
+/// Deletes run `id` and every row of it; returns its samples' count.
+fn delete_run(conn: &Connection, id: i64) -> rusqlite::Result<u64> {
+    let samples = conn
+        .prepare_cached("DELETE FROM samples WHERE run = ?1")?
+        .execute([id])?;
+    conn.prepare_cached("DELETE FROM events WHERE run = ?1")?
+        .execute([id])?;
+    conn.prepare_cached("DELETE FROM runs WHERE id = ?1")?
+        .execute([id])?;
+    Ok(u64::try_from(samples).unwrap_or(u64::MAX))
+}
+
+/// Logs what a pruning deleted (info), and that the log stays over its size (warning).
+fn log_prune(path: &Path, retention: Retention, report: &PruneReport) {
+    if !report.deleted.is_empty() {
+        tracing::info!(
+            path = %path.display(),
+            elapsed_ms = report.elapsed.as_secs_f64() * 1e3,
+            "run log: pruned {} runs ({}, {} samples) to keep {retention}: {} bytes freed, {} \
+             used ({} on disk, was {})",
+            report.deleted.len(),
+            id_ranges(&report.deleted),
+            report.samples_deleted,
+            report.freed_bytes(),
+            report.used_after,
+            report.disk_after,
+            report.disk_before,
+        );
+    }
+    if report.over_limit {
+        tracing::warn!(
+            path = %path.display(),
+            used_bytes = report.used_after,
+            "run log: {} bytes used, over the {} bytes of --max-db-size, with nothing more that \
+             may be deleted: the newest run, a run in progress, the audit trail and events of no \
+             run are kept",
+            report.used_after,
+            retention.max_bytes.unwrap_or(0),
+        );
+    }
+}
+
+/// `1-3, 5, 7-9`.
+fn id_ranges(ids: &[i64]) -> String {
+    let mut out = String::new();
+    let mut i = 0;
+    while i < ids.len() {
+        let mut j = i;
+        while j + 1 < ids.len() && ids[j + 1] == ids[j] + 1 {
+            j += 1;
+        }
+        if !out.is_empty() {
+            out.push_str(", ");
+        }
+        let _ = if j > i {
+            write!(out, "{}-{}", ids[i], ids[j])
+        } else {
+            write!(out, "{}", ids[i])
+        };
+        i = j + 1;
+    }
+    out
+}
+
+/// A `--max-db-size` that is not a size.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ParseSizeError {
+    /// Not a whole number with a suffix.
+    #[error(
+        "{0:?} is not a size: a whole number of bytes, optionally with K, M, G, T (powers of \
+         1024; also KiB, MiB, …) or KB, MB, GB, TB (powers of 1000), e.g. 500M"
+    )]
+    Malformed(String),
+    /// An unknown suffix.
+    #[error(
+        "{text:?}: unknown unit {unit:?}; use K, M, G, T (powers of 1024; also KiB, MiB, …) or \
+         KB, MB, GB, TB (powers of 1000)"
+    )]
+    Unit {
+        /// The whole text.
+        text: String,
+        /// The suffix.
+        unit: String,
+    },
+    /// More than `u64::MAX` bytes.
+    #[error("{0:?} is more bytes than 64 bits hold")]
+    Overflow(String),
+    /// Zero.
+    #[error("{0:?}: a size must be positive")]
+    Zero(String),
+}
+
+/// Parses a size: bytes (`1048576`, `1048576B`), or with a binary suffix `K`, `M`, `G`, `T`
+/// (also `KiB`, `MiB`, `GiB`, `TiB`: powers of 1024, so `2G` = 2·1024³) or a decimal one `KB`,
+/// `MB`, `GB`, `TB` (powers of 1000, so `2GB` = 2·10⁹). Letters in either case; a space
+/// before the unit is allowed.
+///
+/// # Errors
+/// [`ParseSizeError`] for anything else, and for 0.
+pub fn parse_size(text: &str) -> Result<u64, ParseSizeError> {
+    let trimmed = text.trim();
+    let split = trimmed
+        .find(|c: char| !c.is_ascii_digit())
+        .unwrap_or(trimmed.len());
+    let (digits, unit) = trimmed.split_at(split);
+    if digits.is_empty() {
+        return Err(ParseSizeError::Malformed(text.to_owned()));
+    }
+    let unit = unit.trim_start();
+    let scale: u64 = match unit.to_ascii_lowercase().as_str() {
+        "" | "b" => 1,
+        "k" | "kib" => 1 << 10,
+        "m" | "mib" => 1 << 20,
+        "g" | "gib" => 1 << 30,
+        "t" | "tib" => 1 << 40,
+        "kb" => 1_000,
+        "mb" => 1_000_000,
+        "gb" => 1_000_000_000,
+        "tb" => 1_000_000_000_000,
+        _ if unit.chars().all(|c| c.is_ascii_alphabetic()) => {
+            return Err(ParseSizeError::Unit {
+                text: text.to_owned(),
+                unit: unit.to_owned(),
+            });
+        }
+        _ => return Err(ParseSizeError::Malformed(text.to_owned())),
+    };
+    let value = digits
+        .parse::<u64>()
+        .ok()
+        .and_then(|n| n.checked_mul(scale))
+        .ok_or_else(|| ParseSizeError::Overflow(text.to_owned()))?;
+    if value == 0 {
+        return Err(ParseSizeError::Zero(text.to_owned()));
+    }
+    Ok(value)
+}
+
 /// A run as `GET /runs` lists it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
@@ -640,8 +1105,7 @@ fn open_reader(path: &Path) -> Result<Connection, RunLogError> {
         OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
     )
     .map_err(sqlite(path))?;
-    conn.busy_timeout(Duration::from_secs(5))
-        .map_err(sqlite(path))?;
+    conn.busy_timeout(BUSY_TIMEOUT).map_err(sqlite(path))?;
     Ok(conn)
 }
 
@@ -901,6 +1365,67 @@ mod tests {
         let runs = list_runs(&path).unwrap();
         assert_eq!(runs[0].status, "interrupted");
         assert_eq!(runs[0].ended_at, Some(1.0e9));
+    }
+
+    #[test]
+    fn sizes_parse_binary_and_decimal() {
+        assert_eq!(parse_size("1048576"), Ok(1 << 20));
+        assert_eq!(parse_size("64K"), Ok(64 << 10));
+        assert_eq!(parse_size("500M"), Ok(500 << 20));
+        assert_eq!(parse_size("500m"), Ok(500 << 20));
+        assert_eq!(parse_size("2G"), Ok(2 * 1024 * 1024 * 1024));
+        assert_eq!(parse_size("2GiB"), Ok(2 << 30));
+        assert_eq!(parse_size("2 G"), Ok(2 << 30));
+        assert_eq!(parse_size("1T"), Ok(1 << 40));
+        assert_eq!(parse_size("512B"), Ok(512));
+        assert_eq!(parse_size("2GB"), Ok(2_000_000_000));
+        assert_eq!(parse_size("64kB"), Ok(64_000));
+        assert!(matches!(parse_size("2X"), Err(ParseSizeError::Unit { .. })));
+        assert!(matches!(
+            parse_size("2Gb/s"),
+            Err(ParseSizeError::Malformed(_))
+        ));
+        assert!(matches!(
+            parse_size("1.5G"),
+            Err(ParseSizeError::Malformed(_))
+        ));
+        assert!(matches!(parse_size("G"), Err(ParseSizeError::Malformed(_))));
+        assert!(matches!(parse_size(""), Err(ParseSizeError::Malformed(_))));
+        assert!(matches!(
+            parse_size("-1"),
+            Err(ParseSizeError::Malformed(_))
+        ));
+        assert!(matches!(parse_size("0K"), Err(ParseSizeError::Zero(_))));
+        assert!(matches!(
+            parse_size("20000000T"),
+            Err(ParseSizeError::Overflow(_))
+        ));
+        assert!(matches!(
+            parse_size("99999999999999999999"),
+            Err(ParseSizeError::Overflow(_))
+        ));
+    }
+
+    #[test]
+    fn pruned_ids_are_logged_as_ranges() {
+        assert_eq!(id_ranges(&[]), "");
+        assert_eq!(id_ranges(&[4]), "4");
+        assert_eq!(id_ranges(&[1, 2, 3, 5, 7, 8]), "1-3, 5, 7-8");
+    }
+
+    #[test]
+    fn a_new_file_has_incremental_auto_vacuum_and_an_old_one_keeps_its_mode() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("new.sqlite");
+        RunLog::open(&path).unwrap().close();
+        assert_eq!(storage(&path).unwrap().auto_vacuum, AutoVacuum::Incremental);
+        let old = dir.path().join("old.sqlite");
+        Connection::open(&old)
+            .unwrap()
+            .execute_batch("CREATE TABLE meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);")
+            .unwrap();
+        RunLog::open(&old).unwrap().close();
+        assert_eq!(storage(&old).unwrap().auto_vacuum, AutoVacuum::None);
     }
 
     #[test]

@@ -52,6 +52,8 @@ pub struct BridgeConfig {
     pub token: Token,
     /// The run log's database file.
     pub db: PathBuf,
+    /// How much of the run log to keep (`--keep-runs`, `--max-db-size`; default: everything).
+    pub retention: runlog::Retention,
     /// The built page to serve at `/` (`None`: no page).
     pub web_dir: Option<PathBuf>,
     /// The operator's heartbeat timeout.
@@ -94,6 +96,7 @@ impl BridgeConfig {
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             token,
             db: PathBuf::from("cdcr-runs.sqlite"),
+            retention: runlog::Retention::KEEP_ALL,
             web_dir: Some(PathBuf::from("web")),
             heartbeat_timeout: Duration::from_millis(DEFAULT_HEARTBEAT_TIMEOUT_MS),
             telemetry_hz: 50.0,
@@ -750,7 +753,7 @@ impl Bridge {
                 "idle period {idle} s is outside [0.001, 1]"
             )));
         }
-        let runlog = RunLog::open(&config.db)?;
+        let runlog = RunLog::open_with(&config.db, config.retention)?;
         let has_truth = rig.sample().is_ok_and(|s| s.truth.is_some());
         let rig_info = RigInfo {
             kind: rig.kind(),
