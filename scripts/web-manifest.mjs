@@ -1,6 +1,7 @@
 // Writes web/manifest.json: every file the teaching page loads, found by following what it
 // loads from web/index.html (stylesheets, scripts, the import map, ES module imports static
-// and dynamic, `new URL("…", import.meta.url)` for workers and the wasm binary, CSS `url()`),
+// and dynamic, `new URL("…", import.meta.url)` for workers and the wasm binary, and
+// `new URL("…", document.baseURI)` in the page's inline scripts, CSS `url()`),
 // so that the bridge serves exactly those and nothing else under web/ (no package.json, no
 // node_modules — the import map points at web/dist/ — no READMEs). Run by web/build.mjs (from
 // scripts/wasm-bundle.sh) once the bundle and dist/ are built; the page's own changes keep the
@@ -66,6 +67,11 @@ function add(from, specifier) {
 }
 
 for (const m of html.matchAll(/<(?:script|link|img)\b[^>]*?\b(?:src|href)="([^"]+)"/g)) add("index.html", m[1]);
+// The page's inline scripts: URLs relative to the page (`new URL("…", document.baseURI)`: the
+// wasm binary and the experiment worker that the first script starts).
+for (const [, script] of html.matchAll(/<script>([\s\S]*?)<\/script>/g)) {
+  for (const m of script.matchAll(/new URL\(\s*["']([^"']+)["']\s*,\s*document\.baseURI\s*\)/g)) add("index.html", m[1]);
+}
 
 while (queue.length) {
   const file = queue.shift();

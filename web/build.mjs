@@ -68,18 +68,11 @@ changed += put(join(dist, "uPlot.min.css"), readFileSync(join(modules, "uplot/di
 
 // 1b. The page's own modules as one (dist/page.js, what index.html loads): src/main.js with
 // everything it imports (three, its addons and uPlot included), so the browser gets the module
-// graph in one request instead of three rounds of them. src/boot.js stays a module of its own,
-// loaded first by index.html and shared with the bundle ("../src/boot.js"): it starts the
-// wasm's download and compilation and the worker before the bundle has arrived. The workers
-// are bundles of their own: the experiment worker (dist/worker.js: src/worker.js with the
-// wasm's glue), which boot.js starts, and the rig's link (dist/rig-link.js), which rig.js
-// starts with `new URL("./rig-link.js", import.meta.url)`, so from dist/.
-const sharedBoot = {
-  name: "shared-boot",
-  setup(build) {
-    build.onResolve({ filter: /\/boot\.js$/ }, () => ({ path: "../src/boot.js", external: true }));
-  },
-};
+// graph in one request instead of three rounds of them (the wasm's compilation and the
+// experiment worker start before it, in index.html's first script). The workers are bundles of
+// their own: the experiment worker (dist/worker.js: src/worker.js with the wasm's glue), which
+// index.html starts, and the rig's link (dist/rig-link.js), which rig.js starts with
+// `new URL("./rig-link.js", import.meta.url)`, so from dist/.
 // The import map's names (index.html), onto the libraries' sources under node_modules/.
 const importMap = {
   name: "import-map",
@@ -104,7 +97,7 @@ const wasmBeside = {
   },
 };
 const pageBuilds = [
-  ["src/main.js", "page.js", [sharedBoot, wasmBeside]],
+  ["src/main.js", "page.js", [wasmBeside]],
   ["src/worker.js", "worker.js", [wasmBeside]],
   ["src/rig-link.js", "rig-link.js", []],
 ];

@@ -200,8 +200,7 @@ async function measure(browser, server, drawing, last) {
 // src/, unbundled: the same code, as the browser loaded it then.)
 const BEFORE = [
   ['<script type="module" src="./dist/page.js"></script>', '<script type="module" src="./src/main.js"></script>'],
-  ['<link rel="preload" href="./pkg/cdcr_wasm_bg.wasm" as="fetch" type="application/wasm" crossorigin>\n', ""],
-  ['<script type="module" async src="./src/boot.js">', '<script type="module" src="./src/boot.js">'],
+
   ['href="./dist/uPlot.min.css"', 'href="./node_modules/uplot/dist/uPlot.min.css"'],
   ['"three": "./dist/three.module.min.js"', '"three": "./node_modules/three/build/three.module.js"'],
   ['"three/addons/": "./dist/three/addons/"', '"three/addons/": "./node_modules/three/examples/jsm/"'],
