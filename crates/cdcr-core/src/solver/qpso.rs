@@ -12,14 +12,11 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::cost::{QpProblem, check_range};
+use crate::cost::check_range;
 use crate::error::CoreError;
 
 use super::rng::{NaturalLog, SwarmRng};
-use super::swarm::{
-    Objective, Particles, SwarmObjective, SwarmObserver, SwarmResult, SwarmSettings, clamp, mean_of,
-};
-use super::{Solution, Solver};
+use super::swarm::{Particles, Swarm, SwarmObjective, SwarmRule, SwarmSettings, clamp, mean_of};
 
 /// Settings of [`QpsoSolver`].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -68,12 +65,12 @@ impl QpsoSettings {
 }
 
 /// QPSO over the box of the step's problem.
-#[derive(Clone, Debug)]
-pub struct QpsoSolver {
-    settings: QpsoSettings,
-    rng: SwarmRng,
-    objective: Objective,
-    particles: Particles,
+pub type QpsoSolver = Swarm<QpsoRule>;
+
+/// QPSO's move (eqs 26–28): every particle jumps about its local attractor, by a distance drawn
+/// in proportion to its distance from `mbest`.
+#[derive(Clone, Debug, Default)]
+pub struct QpsoRule {
     /// One generation's raw 64-bit draws.
     raw: Vec<u64>,
     /// One generation's `(σ, ±ln(1/u))`, particle by particle.
@@ -81,125 +78,60 @@ pub struct QpsoSolver {
     log: NaturalLog,
 }
 
-impl QpsoSolver {
-    /// A solver with `settings`, its random stream started from `seed`.
-    #[must_use]
-    pub fn new(settings: QpsoSettings, seed: u64) -> Self {
-        Self {
-            settings,
-            rng: SwarmRng::from_seed(seed),
-            objective: Objective::default(),
-            particles: Particles::default(),
-            raw: Vec::new(),
-            draws: Vec::new(),
-            log: NaturalLog,
-        }
-    }
-}
+impl SwarmRule for QpsoRule {
+    const NAME: &'static str = "qpso";
+    type Settings = QpsoSettings;
 
-impl Solver for QpsoSolver {
-    fn name(&self) -> &'static str {
-        "qpso"
+    fn eta(settings: &QpsoSettings, t: usize) -> Option<f64> {
+        Some(settings.eta(t, settings.swarm.iterations))
     }
 
-    fn solve(
+    #[inline(always)]
+    fn advance<O: SwarmObjective + ?Sized>(
         &mut self,
-        problem: &QpProblem,
-        warm_start: Option<&[f64]>,
-    ) -> Result<Solution, CoreError> {
-        self.solve_observed(problem, warm_start, &mut ())
-    }
-}
-
-impl QpsoSolver {
-    /// As [`Solver::solve`], with `observer` watching the generations (same result).
-    ///
-    /// # Errors
-    /// [`CoreError::DimensionMismatch`] for an inconsistent problem.
-    pub fn solve_observed<W: SwarmObserver + ?Sized>(
-        &mut self,
-        problem: &QpProblem,
-        warm_start: Option<&[f64]>,
-        observer: &mut W,
-    ) -> Result<Solution, CoreError> {
-        problem.validate()?;
-        let mut objective = core::mem::take(&mut self.objective);
-        objective.prepare(problem, self.settings.swarm.penalty);
-        let result = self.minimize_observed(&mut objective, warm_start, observer);
-        self.objective = objective;
-        Ok(result.into_solution(problem))
-    }
-
-    /// Minimises any [`SwarmObjective`] over its box; `warm_start` seeds one particle if the
-    /// settings allow it.
-    pub fn minimize<O: SwarmObjective + ?Sized>(
-        &mut self,
-        objective: &mut O,
-        warm_start: Option<&[f64]>,
-    ) -> SwarmResult {
-        self.minimize_observed(objective, warm_start, &mut ())
-    }
-
-    /// As [`minimize`](Self::minimize), with `observer` watching every generation (same result).
-    #[inline]
-    pub fn minimize_observed<O: SwarmObjective + ?Sized, W: SwarmObserver + ?Sized>(
-        &mut self,
-        objective: &mut O,
-        warm_start: Option<&[f64]>,
-        observer: &mut W,
-    ) -> SwarmResult {
-        let swarm = self.settings.swarm;
-        let (n, count) = (objective.dim(), swarm.particles);
-        let warm = if swarm.warm_start { warm_start } else { None };
-        let p = &mut self.particles;
-        p.initialize(objective, count, warm, &mut self.rng);
-        observer.begin(objective.lower(), objective.upper(), count);
-        observer.generation(0, p, Some(self.settings.eta(0, swarm.iterations)));
-        // A local copy keeps the generator's state in registers.
-        let mut rng = self.rng.clone();
+        settings: &QpsoSettings,
+        t: usize,
+        objective: &O,
+        p: &mut Particles,
+        rng: &mut SwarmRng,
+    ) {
+        let (n, count) = (objective.dim(), p.count);
         #[allow(clippy::cast_precision_loss)]
         let inv_count = 1.0 / count as f64;
-
-        for t in 0..swarm.iterations {
-            let eta = self.settings.eta(t, swarm.iterations);
-            // The generation's (σ, ±ln(1/u)), coordinate by coordinate, particle by particle;
-            // the sign of eq 28 is chosen without a branch on the coin.
-            // Raw draws first, then their transformation, so the generator's serial chain and
-            // the independent logarithms each run in a loop of their own.
-            self.raw.resize(n * count, 0);
-            for raw in &mut self.raw {
-                *raw = rng.next_u64();
-            }
-            self.draws.resize(n * count, (0.0, 0.0));
-            for (draw, &raw) in self.draws.iter_mut().zip(&self.raw) {
-                let (sigma, u, plus) = SwarmRng::qpso_triple_from(raw);
-                let magnitude = -self.log.ln(u);
-                *draw = (sigma, if plus { magnitude } else { -magnitude });
-            }
-            for d in 0..n {
-                let range = d * count..(d + 1) * count;
-                // Eq 26: mbest, the mean of the personal bests.
-                let mean_best = mean_of(&p.best[range.clone()], inv_count);
-                let global = p.leader_coordinate(d);
-                let (lo, hi) = (objective.lower()[d], objective.upper()[d]);
-                let moving = p.position[range.clone()].iter_mut();
-                let pulls = p.best[range.clone()].iter().zip(&self.draws[range]);
-                for (x, (&own, &(sigma, signed_log))) in moving.zip(pulls) {
-                    // Eq 27: the local attractor between personal and global best.
-                    let attractor = sigma * own + (1.0 - sigma) * global;
-                    // Eq 28.
-                    let step = eta * (mean_best - *x).abs() * signed_log;
-                    *x = clamp(attractor + step, lo, hi);
-                }
-            }
-            objective.evaluate(&p.position, &mut p.cost);
-            p.keep_better();
-            p.elect_leader();
-            let next =
-                (t + 1 < swarm.iterations).then(|| self.settings.eta(t + 1, swarm.iterations));
-            observer.generation(t + 1, p, next);
+        let eta = settings.eta(t, settings.swarm.iterations);
+        // The generation's (σ, ±ln(1/u)), coordinate by coordinate, particle by particle; the
+        // sign of eq 28 is chosen without a branch on the coin.
+        // Raw draws first, then their transformation, so the generator's serial chain and the
+        // independent logarithms each run in a loop of their own.
+        self.raw.resize(n * count, 0);
+        for raw in &mut self.raw {
+            *raw = rng.next_u64();
         }
-        self.rng = rng;
-        p.result(n, swarm.iterations)
+        self.draws.resize(n * count, (0.0, 0.0));
+        for (draw, &raw) in self.draws.iter_mut().zip(&self.raw) {
+            let (sigma, u, plus) = SwarmRng::qpso_triple_from(raw);
+            let magnitude = -self.log.ln(u);
+            *draw = (sigma, if plus { magnitude } else { -magnitude });
+        }
+        for d in 0..n {
+            let range = d * count..(d + 1) * count;
+            // Eq 26: mbest, the mean of the personal bests.
+            let mean_best = mean_of(&p.best[range.clone()], inv_count);
+            let global = p.leader_coordinate(d);
+            let (lo, hi) = (objective.lower()[d], objective.upper()[d]);
+            let moving = p.position[range.clone()].iter_mut();
+            let pulls = p.best[range.clone()].iter().zip(&self.draws[range]);
+            for (x, (&own, &(sigma, signed_log))) in moving.zip(pulls) {
+                // Eq 27: the local attractor between personal and global best.
+                let attractor = sigma * own + (1.0 - sigma) * global;
+                // Eq 28.
+                let step = eta * (mean_best - *x).abs() * signed_log;
+                *x = clamp(attractor + step, lo, hi);
+            }
+        }
+    }
+
+    fn budget(settings: &QpsoSettings) -> SwarmSettings {
+        settings.swarm
     }
 }

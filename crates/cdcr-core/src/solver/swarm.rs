@@ -1,6 +1,7 @@
 //! What PSO and QPSO share: their budget, the objective they minimise, the particles' storage,
-//! and an opt-in, read-only observer of the generations ([`SwarmObserver`], recorded by
-//! [`SwarmTrace`]) for teaching and inspection.
+//! the loop they both run ([`Swarm`], which leaves only the move from one generation to the next
+//! to a [`SwarmRule`]), and an opt-in, read-only observer of the generations ([`SwarmObserver`],
+//! recorded by [`SwarmTrace`]) for teaching and inspection.
 //!
 //! The objective of a decision `x = ΔW` inside the box is
 //! `xᵀ·H·x + L·x + c + ρ·ε(x)² + μ·Σ max(0, hard-row violation)²`, where `ε(x)` is the smallest
@@ -18,8 +19,8 @@ use serde::{Deserialize, Serialize};
 use crate::cost::{LinearRows, QpProblem, check_range};
 use crate::error::CoreError;
 
-use super::Solution;
 use super::rng::SwarmRng;
+use super::{Solution, Solver};
 
 /// Most particles or iterations a swarm accepts (a guard against freezing a browser tab).
 pub const MAX_SWARM_SIZE: usize = 10_000;
@@ -621,6 +622,154 @@ impl SwarmResult {
             evaluations: u32::try_from(self.evaluations).unwrap_or(u32::MAX),
             fallback: false,
         }
+    }
+}
+
+/// The rule that tells one swarm from another: how the particles move from one generation to
+/// the next ([`PsoRule`](super::pso::PsoRule): velocities; [`QpsoRule`](super::qpso::QpsoRule):
+/// `mbest` and the attractor, eqs 26–28). The rule holds only its scratch; [`Swarm`] holds its
+/// settings, passes them in, and runs everything else, the same for both.
+pub trait SwarmRule: Default {
+    /// The solver's short name ([`Solver::name`]).
+    const NAME: &'static str;
+    /// The settings: the budget and the rule's own coefficients.
+    type Settings: Copy;
+
+    /// The budget in `settings`: particles, iterations, warm start, penalty.
+    fn budget(settings: &Self::Settings) -> SwarmSettings;
+
+    /// The coefficient shown to the observer for the move from generation `t` to `t + 1`
+    /// (QPSO's `η`); `None` by default.
+    fn eta(settings: &Self::Settings, t: usize) -> Option<f64> {
+        let _ = (settings, t);
+        None
+    }
+
+    /// Once per solve, after the initial scatter is evaluated and its leader elected: the rule's
+    /// own start, drawing from `rng` (PSO's initial velocities). Nothing by default.
+    fn begin<O: SwarmObjective + ?Sized>(
+        &mut self,
+        settings: &Self::Settings,
+        objective: &O,
+        particles: &Particles,
+        rng: &mut SwarmRng,
+    ) {
+        let _ = (settings, objective, particles, rng);
+    }
+
+    /// Moves every position from generation `t` to `t + 1` inside the objective's box, drawing
+    /// from `rng`; the swarm then evaluates them and updates the personal and global bests.
+    fn advance<O: SwarmObjective + ?Sized>(
+        &mut self,
+        settings: &Self::Settings,
+        t: usize,
+        objective: &O,
+        particles: &mut Particles,
+        rng: &mut SwarmRng,
+    );
+}
+
+/// A swarm that moves by the rule `R` over the box of the step's problem: the loop both swarms
+/// run (scatter and evaluate, then per generation move, evaluate, keep the personal bests and
+/// elect the leader, the observer watching each generation). [`PsoSolver`](super::PsoSolver)
+/// and [`QpsoSolver`](super::QpsoSolver) are its two instances.
+#[derive(Clone, Debug)]
+pub struct Swarm<R: SwarmRule> {
+    settings: R::Settings,
+    rule: R,
+    rng: SwarmRng,
+    objective: Objective,
+    particles: Particles,
+}
+
+impl<R: SwarmRule> Swarm<R> {
+    /// A solver with `settings`, its random stream started from `seed`.
+    #[must_use]
+    pub fn new(settings: R::Settings, seed: u64) -> Self {
+        Self {
+            settings,
+            rule: R::default(),
+            rng: SwarmRng::from_seed(seed),
+            objective: Objective::default(),
+            particles: Particles::default(),
+        }
+    }
+
+    /// As [`Solver::solve`], with `observer` watching the generations (same result).
+    ///
+    /// # Errors
+    /// [`CoreError::DimensionMismatch`] for an inconsistent problem.
+    pub fn solve_observed<W: SwarmObserver + ?Sized>(
+        &mut self,
+        problem: &QpProblem,
+        warm_start: Option<&[f64]>,
+        observer: &mut W,
+    ) -> Result<Solution, CoreError> {
+        problem.validate()?;
+        let mut objective = core::mem::take(&mut self.objective);
+        objective.prepare(problem, R::budget(&self.settings).penalty);
+        let result = self.minimize_observed(&mut objective, warm_start, observer);
+        self.objective = objective;
+        Ok(result.into_solution(problem))
+    }
+
+    /// Minimises any [`SwarmObjective`] over its box; `warm_start` seeds one particle if the
+    /// settings allow it.
+    pub fn minimize<O: SwarmObjective + ?Sized>(
+        &mut self,
+        objective: &mut O,
+        warm_start: Option<&[f64]>,
+    ) -> SwarmResult {
+        self.minimize_observed(objective, warm_start, &mut ())
+    }
+
+    /// As [`minimize`](Self::minimize), with `observer` watching every generation (same result).
+    #[inline]
+    pub fn minimize_observed<O: SwarmObjective + ?Sized, W: SwarmObserver + ?Sized>(
+        &mut self,
+        objective: &mut O,
+        warm_start: Option<&[f64]>,
+        observer: &mut W,
+    ) -> SwarmResult {
+        let settings = self.settings;
+        let swarm = R::budget(&settings);
+        let (n, count) = (objective.dim(), swarm.particles);
+        let warm = if swarm.warm_start { warm_start } else { None };
+        let p = &mut self.particles;
+        p.initialize(objective, count, warm, &mut self.rng);
+        observer.begin(objective.lower(), objective.upper(), count);
+        observer.generation(0, p, R::eta(&settings, 0));
+        // A local copy keeps the generator's state in registers.
+        let mut rng = self.rng.clone();
+        self.rule.begin(&settings, objective, p, &mut rng);
+        for t in 0..swarm.iterations {
+            self.rule.advance(&settings, t, objective, p, &mut rng);
+            objective.evaluate(&p.position, &mut p.cost);
+            p.keep_better();
+            p.elect_leader();
+            let next = if t + 1 < swarm.iterations {
+                R::eta(&settings, t + 1)
+            } else {
+                None
+            };
+            observer.generation(t + 1, p, next);
+        }
+        self.rng = rng;
+        p.result(n, swarm.iterations)
+    }
+}
+
+impl<R: SwarmRule> Solver for Swarm<R> {
+    fn name(&self) -> &'static str {
+        R::NAME
+    }
+
+    fn solve(
+        &mut self,
+        problem: &QpProblem,
+        warm_start: Option<&[f64]>,
+    ) -> Result<Solution, CoreError> {
+        self.solve_observed(problem, warm_start, &mut ())
     }
 }
 
