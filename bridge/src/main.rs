@@ -133,7 +133,7 @@ async fn serve(args: Args) -> Result<(), String> {
         }
         tracing::warn!("{message}: acceptable on loopback only");
     }
-    let rig_config = match &args.rig_config {
+    let rig_config: Option<cdcr_rig::select::RigConfig> = match &args.rig_config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
@@ -141,6 +141,10 @@ async fn serve(args: Args) -> Result<(), String> {
         }
         None => None,
     };
+    let commission = rig_config
+        .as_ref()
+        .map(|c| c.commission.clone())
+        .unwrap_or_default();
     let rig = open_rig(
         &args.rig,
         &RigOptions {
@@ -167,6 +171,8 @@ async fn serve(args: Args) -> Result<(), String> {
     config.telemetry_hz = args.telemetry_hz;
     config.control.idle_period = args.idle_period_ms / 1e3;
     config.control.realtime_priority = args.realtime_priority;
+    config.control.commission = commission;
+    config.control.rig_config_path = args.rig_config.clone();
     config.tcp_send_buffer = args.tcp_send_buffer;
     config.allow_origins = args.allow_origins.clone();
     config.allow_hosts = args.allow_hosts.clone();

@@ -65,6 +65,13 @@ pub enum Command {
         /// Target bending-plane angle `α`, rad (reached the short way round).
         alpha: f64,
     },
+    /// Commission the rig: tension the cables pair by pair, find the spool zeros at the
+    /// straight, pretensioned pose and check the IMU's tilt (the rig crate's
+    /// `cdcr_rig::commission`), with [`Event::Commission`] progress; the zeros are then in use
+    /// and, if the bridge was given `--rig-config FILE`, stored there (the previous file kept as
+    /// `FILE.bak`). A stop, an e-stop, a lost operator or any limit aborts it: every drive is
+    /// disabled and the e-stop latches. Operator only. Added within protocol 1.
+    Commission,
     /// Controlled stop: the rig holds where it is; a running experiment ends as `stopped`.
     Stop,
     /// Emergency stop: every actuator disabled at once; latched until
@@ -86,11 +93,12 @@ pub enum Command {
 
 impl Command {
     /// The `type` of every command, as sent on the wire.
-    pub const TYPES: [&'static str; 9] = [
+    pub const TYPES: [&'static str; 10] = [
         "acquire_lease",
         "release_lease",
         "start_experiment",
         "jog",
+        "commission",
         "stop",
         "estop",
         "reset_estop",
@@ -106,6 +114,7 @@ impl Command {
             Command::ReleaseLease => "release_lease",
             Command::StartExperiment { .. } => "start_experiment",
             Command::Jog { .. } => "jog",
+            Command::Commission => "commission",
             Command::Stop => "stop",
             Command::EStop => "estop",
             Command::ResetEStop => "reset_estop",
@@ -312,6 +321,9 @@ pub enum ErrorCode {
     /// The experiment's controller step, measured on the bridge's machine, does not fit its
     /// period.
     TooSlow,
+    /// The rig's spool zeros are unknown since power-up (relative encoders): commission it
+    /// first (`commission`). Added within protocol 1.
+    ZeroUnknown,
     /// The bridge is shutting down.
     ShuttingDown,
     /// A bug in the bridge.
@@ -344,8 +356,8 @@ pub struct Hello {
     pub role: Role,
     /// The rig.
     pub rig: RigInfo,
-    /// What this bridge can do: `experiment`, `jog`, `stop`, `estop`, `telemetry_rate`,
-    /// `run_log`, and `truth` on a simulated rig.
+    /// What this bridge can do: `experiment`, `jog`, `commission`, `stop`, `estop`,
+    /// `telemetry_rate`, `run_log`, and `truth` on a simulated rig.
     pub capabilities: Vec<String>,
     /// The operator's heartbeat timeout, ms.
     pub heartbeat_timeout_ms: u64,
@@ -392,6 +404,8 @@ pub enum Mode {
     Jog,
     /// Running an experiment.
     Experiment,
+    /// Commissioning (tensioning the cables, finding the zeros). Added within protocol 1.
+    Commission,
     /// E-stopped: actuators disabled, latched.
     Estopped,
 }
@@ -565,6 +579,11 @@ pub struct Telemetry {
     /// The rig's start-up notes (as in the hello). Added within protocol 1.
     #[serde(default)]
     pub notes: Vec<String>,
+    /// Whether the rig's spool zeros are known (absolute encoders, a simulated rig, or
+    /// commissioned since the bridge opened it); jogs and experiments are refused until they
+    /// are. Added within protocol 1: `null` from a bridge that does not say.
+    #[serde(default)]
+    pub zero_known: Option<bool>,
 }
 
 /// Something every client is told about.
@@ -654,6 +673,36 @@ pub enum Event {
     JogDone {
         /// The target `[θ, α]`, rad.
         target: [f64; 2],
+    },
+    /// Commissioning's progress (at most 10 a second, and at every change of stage): the rig
+    /// crate's `CommissionProgress` (`stage`, `detail`, `fraction`, `elapsed_s`, `cables_cm`,
+    /// `currents_a`, `loads_a`, `tight`, `moves`, `tilt`). Added within protocol 1.
+    Commission {
+        /// The progress.
+        progress: serde_json::Value,
+    },
+    /// Commissioning finished: the zeros are in use. Added within protocol 1.
+    CommissionDone {
+        /// The rig crate's `CommissionResult` (`zeros`, `previous_zeros`, `slack_cm`,
+        /// `loads_a`, `pretension_a`, `tilt`, `imu_misalignment_deg`, `mounting`,
+        /// `alignment_advice`, `duration_s`, …).
+        result: serde_json::Value,
+        /// The rig configuration file the zeros were stored in (`--rig-config`), if any.
+        saved: Option<String>,
+        /// The previous version of that file, kept.
+        previous: Option<String>,
+        /// Why they were not stored, if they were not (no `--rig-config`, a write error): they
+        /// are in use until the bridge stops.
+        not_saved: Option<String>,
+    },
+    /// Commissioning stopped before the end: every drive was disabled and the e-stop is
+    /// latched; the zeros in use before are back. Added within protocol 1.
+    CommissionFailed {
+        /// `never_tightens`, `over_current`, `tilt`, `unbalanced`, `cancelled`, … (the rig
+        /// crate's `CommissionError::code`).
+        code: String,
+        /// What happened, with the figures.
+        reason: String,
     },
 }
 

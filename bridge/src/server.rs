@@ -473,6 +473,7 @@ impl Hub {
                 | "release_lease"
                 | "start_experiment"
                 | "jog"
+                | "commission"
                 | "stop"
                 | "estop"
                 | "reset_estop"
@@ -625,6 +626,9 @@ impl Hub {
             }
             Command::Jog { theta, alpha } => {
                 later(self.send_command(ControlCommand::Jog { theta, alpha }, Some(generation)))
+            }
+            Command::Commission => {
+                later(self.send_command(ControlCommand::Commission, Some(generation)))
             }
             Command::Stop => later(self.send_command(
                 ControlCommand::Stop {
@@ -807,6 +811,7 @@ impl Bridge {
         let mut capabilities: Vec<String> = [
             "experiment",
             "jog",
+            "commission",
             "stop",
             "estop",
             "telemetry_rate",

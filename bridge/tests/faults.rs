@@ -95,6 +95,8 @@ async fn setup_with(
     let daemon = Daemon::start(&args);
     let mut rig_config = RigConfig {
         servo,
+        // The simulated drives start where the stored zeros say (no power-up offsets).
+        absolute_encoders: true,
         ..RigConfig::default()
     };
     rig(&mut rig_config);

@@ -41,7 +41,12 @@ impl RigBridge {
     fn start(daemon: &Daemon, servo: &str) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let rig_config = dir.path().join("rig.json");
-        std::fs::write(&rig_config, json!({ "servo": servo }).to_string()).unwrap();
+        // The simulated drives start where the stored zeros say: absolute encoders.
+        std::fs::write(
+            &rig_config,
+            json!({ "servo": servo, "absolute_encoders": true }).to_string(),
+        )
+        .unwrap();
         let process = BridgeProcess::start(
             dir.path(),
             &[

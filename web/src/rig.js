@@ -29,6 +29,7 @@ const SILENT_SHOWN_S = 0.05; // a device's silence is shown from this age on
 const STOP_LEVELS = { quick_stop: "quick stop", disable: "disable", nmt_stop: "NMT stop" };
 // What to do about a refusal, beside the bridge's reason.
 const ERROR_HINTS = {
+  zero_unknown: "Commission the rig first (Commission, below Jog): it tensions the cables and finds the straight pose.",
   too_slow: "The rig did not move: the bridge timed this controller on its own computer first. In the form above, a longer sampling period T, fewer particles N or iterations, or shorter horizons make its step fit.",
 };
 
@@ -84,6 +85,8 @@ const rig = {
   stopReport: null, // the latest stop of the drives: {report, current (the rig still reports it), atUnixS}
   reconnectInMs: null,
   connectedOnce: false, // a hello was received: the E-STOP bar stays, through reconnections
+  zeroKnown: null, // telemetry's zero_known: whether the rig's spool zeros are known (null: not said)
+  commission: null, // the latest of commissioning: {progress} | {done, saved, previous, notSaved} | {failed: {code, reason}}
   log: [], // events received, newest last (at most 50)
 };
 window.cdcrRig = rig;
@@ -165,6 +168,11 @@ function build(section) {
           <label>α (rad) <input id="rig-jog-alpha" type="number" step="0.1" value="0"></label>
           <button id="rig-jog" type="button" title="Move to this bend at bounded rates">Jog</button>
         </div>
+        <div class="buttons">
+          <button id="rig-commission" type="button" title="Tension the cables pair by pair, find the spool zeros at the straight pose, check the IMU's tilt">Commission</button>
+          <progress id="rig-commission-progress" max="1" value="0" aria-label="commissioning" hidden></progress>
+        </div>
+        <p class="rig-line" id="rig-commission-state" role="status" aria-live="polite" hidden></p>
         <div id="rig-error" role="alert" hidden></div>
       </div>
       <div>
@@ -223,6 +231,7 @@ function build(section) {
     else send("jog", { theta, alpha });
   };
   $("rig-reset").onclick = () => send("reset_estop");
+  $("rig-commission").onclick = () => send("commission");
   $("rig-estop").onclick = estop;
   buildBar();
   draw();
@@ -390,6 +399,16 @@ function event(m) {
     case "jog_done":
       rig.jogDone = m.target;
       break;
+    case "commission":
+      rig.commission = { progress: m.progress };
+      break;
+    case "commission_done":
+      rig.commission = { done: m.result, saved: m.saved ?? null, previous: m.previous ?? null, notSaved: m.not_saved ?? null };
+      break;
+    case "commission_failed":
+      rig.commission = { failed: { code: m.code, reason: m.reason } };
+      setError(`Commissioning stopped (${m.code}): ${m.reason}. Every drive was disabled; reset the e-stop, then commission again.`);
+      break;
     case "run_started":
       predictRun(m.run, m.config);
       break;
@@ -407,6 +426,7 @@ function telemetry(t) {
   const age = Date.now() - t.sent_at_ms;
   rig.ageMs = age >= 0 && age < 60_000 ? age : null;
   rig.mode = t.mode;
+  rig.zeroKnown = typeof t.zero_known === "boolean" ? t.zero_known : null;
   rig.estop = t.estop_latched;
   if (!rig.estop) rig.estopInfo = null;
   rig.estopReason = t.estop_reason ?? null;
@@ -552,7 +572,9 @@ function draw() {
     ? `you are ${rig.role === "operator" ? "the operator" : "a viewer"} (client ${rig.clientId}); operator: ${operator}${rig.clients ? `; ${rig.clients} connected` : ""}`
     : "";
   const connected = rig.connection === "connected";
-  for (const id of ["rig-take", "rig-release", "rig-run", "rig-stop", "rig-reset", "rig-estop"]) $(id).disabled = !connected;
+  for (const id of ["rig-take", "rig-release", "rig-run", "rig-stop", "rig-reset", "rig-estop", "rig-commission"]) $(id).disabled = !connected;
+  $("rig-commission").hidden = !(rig.hello?.capabilities ?? []).includes("commission");
+  $("rig-commission").disabled = !connected || rig.mode === "commission";
   $("rig-release").disabled = !connected || rig.role !== "operator";
   $("rig-estop-state").textContent = rig.estop
     ? `E-STOP latched${rig.estopInfo ? ` (by ${rig.estopInfo.by != null ? `client ${rig.estopInfo.by}` : "the bridge"}, actuators off in ${fmt(rig.estopInfo.latency_us, 0)} µs)` : ""}: the operator resets it`
@@ -562,6 +584,7 @@ function draw() {
   setText($("rig-estop-reason"), reason);
   $("rig-estop-reason").hidden = !reason;
   drawStatus();
+  drawCommission();
   drawHealth();
   drawBar();
   drawRobots();
@@ -583,6 +606,39 @@ function drawStatus() {
   }
   if (rig.fault) text += `; fault: ${rig.fault}`;
   $("rig-status").textContent = text;
+}
+
+// Commissioning: its progress while it runs, then what it found or why it stopped; before it, a
+// rig whose zeros are unknown says that it must be commissioned (the bridge refuses to move it).
+function drawCommission() {
+  const c = rig.commission;
+  const bar = $("rig-commission-progress");
+  const state = $("rig-commission-state");
+  let text = "";
+  let kind = "";
+  if (rig.mode === "commission" && c?.progress) {
+    const p = c.progress;
+    bar.value = Math.max(0, Math.min(1, p.fraction ?? 0));
+    const loads = Array.isArray(p.loads_a) ? `; loads ${p.loads_a.map((l) => fmt(l, 3)).join(", ")} A` : "";
+    text = `Commissioning, ${String(p.stage).replace("_", " ")} (${fmt(100 * (p.fraction ?? 0), 0)} %): ${p.detail}${loads}`;
+    kind = "progress";
+  } else if (c?.done) {
+    const r = c.done;
+    const tilt = r.tilt ? `; IMU tilt ${fmt(r.tilt.tilt_deg, 2)}°${r.mounting_corrected ? " (corrected as its mounting)" : ""}` : "";
+    const where = c.saved ? `stored in ${c.saved}${c.previous ? ` (the previous file kept as ${c.previous})` : ""}` : (c.notSaved ?? "not stored");
+    text = `Commissioned in ${fmt(r.duration_s, 1)} s: zeros ${r.zeros.map((z) => fmt(z, 3)).join(", ")} turns, loads ${r.loads_a.map((l) => fmt(l, 3)).join(", ")} A${tilt}; ${where}.`;
+    kind = "done";
+  } else if (c?.failed) {
+    text = `Commissioning stopped (${c.failed.code}): ${c.failed.reason}`;
+    kind = "failed";
+  } else if (rig.zeroKnown === false) {
+    text = "The rig's zeros are unknown since power-up: commission it before jogging or running.";
+    kind = "unknown";
+  }
+  bar.hidden = kind !== "progress";
+  setText(state, text);
+  state.hidden = !text;
+  state.dataset.kind = kind;
 }
 
 // What the E-STOP bar's banner says, and its kind (data-banner): the lost connection, the

@@ -8,7 +8,7 @@
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
 import { spawn } from "node:child_process";
-import { existsSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
+import { existsSync, mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import { launchChromium } from "./chromium.mjs";
@@ -440,6 +440,8 @@ test("a drive falls silent: the panel shows the device, the e-stop's reason and 
       cia402: { heartbeat_timeout_ms: 600, consumer_time_ms: 600 },
       imu: { silence_limit_ms: 600 },
       socketcand_extra_timeout_ms: 100,
+      // The simulated drives start where the stored zeros say (no power-up offsets).
+      absolute_encoders: true,
     }));
     own.bridge = await startBridge("127.0.0.1:0", ["--rig", `socketcand:${daemon.addr}:can0,can1`, "--rig-config", rigConfig], join(dir, "faults.sqlite"));
     own.context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
@@ -523,5 +525,58 @@ test("a drive falls silent: the panel shows the device, the e-stop's reason and 
     await own.context?.close();
     if (own.bridge) await killBridge(own.bridge);
     await daemon.kill();
+  }
+});
+
+test("a rig whose zeros are unknown is commissioned from the panel: progress, then the zeros stored, and then it jogs", { skip }, async () => {
+  const own = { bridge: null, context: null };
+  try {
+    const rigConfig = join(dir, "rig-commission.json");
+    writeFileSync(rigConfig, "{}\n");
+    own.bridge = await startBridge("127.0.0.1:0", ["--rig", "sim:commissioning", "--rig-config", rigConfig], join(dir, "commission.sqlite"));
+    own.context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
+    const p = await own.context.newPage();
+    p.on("pageerror", (e) => console.error("page error:", e));
+    await p.goto(own.bridge.url);
+    await p.waitForFunction(() => document.getElementById("rig").dataset.connection === "connected", null, { timeout: 15_000 });
+    await p.fill("#rig-token", TOKEN);
+    await p.click("#rig-take");
+    await p.waitForFunction(() => document.getElementById("rig").dataset.role === "operator", null, { timeout: 5_000 });
+    // The panel says the zeros are unknown, and a jog is refused with what to do.
+    await p.waitForFunction(() => document.getElementById("rig-commission-state").dataset.kind === "unknown", null, { timeout: 5_000 });
+    assert.match(await p.textContent("#rig-commission-state"), /zeros are unknown since power-up: commission it/);
+    await p.click("#rig-jog");
+    await p.waitForFunction(() => /jog refused \(zero_unknown\)/.test(document.getElementById("rig-error").textContent), null, { timeout: 5_000 });
+    assert.match(await p.textContent("#rig-error"), /Commission the rig first/);
+
+    // Commission: the progress bar and the stage while it runs, then what it found.
+    const started = Date.now();
+    await p.click("#rig-commission");
+    await p.waitForFunction(() => document.getElementById("rig-commission-state").dataset.kind === "progress"
+      && !document.getElementById("rig-commission-progress").hidden, null, { timeout: 10_000 });
+    const seen = new Set();
+    while (Date.now() - started < 90_000) {
+      const kind = await p.evaluate(() => document.getElementById("rig-commission-state").dataset.kind);
+      if (kind !== "progress") break;
+      const text = await p.textContent("#rig-commission-state");
+      seen.add(text.match(/^Commissioning, ([a-z ]+) \(/)?.[1]);
+      assert.equal(await p.isDisabled("#rig-commission"), true, "Commission is disabled while it runs");
+      await p.waitForTimeout(200);
+    }
+    const text = await p.textContent("#rig-commission-state");
+    console.log(`commissioned from the page in ${((Date.now() - started) / 1000).toFixed(1)} s, stages seen ${[...seen].join(", ")}: ${text}`);
+    assert.match(text, /^Commissioned in [\d.]+ s: zeros .* turns, loads .* A; IMU tilt [\d.]+°.*; stored in .*rig-commission\.json \(the previous file kept as .*rig-commission\.json\.bak\)\.$/);
+    for (const stage of ["take up", "tension"]) assert.ok(seen.has(stage), `the ${stage} stage was shown: ${[...seen]}`);
+    assert.equal(await p.locator("#rig-commission-progress").isHidden(), true);
+    // The file has the zeros; and now the rig jogs.
+    const stored = JSON.parse(readFileSync(rigConfig, "utf8"));
+    assert.equal(stored.spools.length, 4);
+    assert.ok(stored.spools.some((s) => s.zero !== 0), JSON.stringify(stored.spools));
+    await p.fill("#rig-jog-theta", "0.3");
+    await p.click("#rig-jog");
+    await p.waitForFunction(() => Array.isArray(window.cdcrRig.jogDone), null, { timeout: 20_000 });
+  } finally {
+    await own.context?.close();
+    if (own.bridge) await killBridge(own.bridge);
   }
 });

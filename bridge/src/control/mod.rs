@@ -26,8 +26,10 @@
 //! or a controller error ends a run with a controlled stop. Motion stops by itself when the
 //! operator's [`Watchdog`] runs out.
 
+mod commission;
 mod timing;
 
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -35,6 +37,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use cdcr_core::experiment::{ExperimentConfig, Plan, Planner, tracking_error};
+use cdcr_rig::commission::CommissionConfig;
 use cdcr_rig::rig::{DeviceFault, Rig, RigEvent, RigSample};
 use cdcr_rig::run::{Observation, RigRun};
 use tokio::sync::{oneshot, watch};
@@ -51,7 +54,7 @@ use timing::Timing;
 pub const PLAN_SHARE: f64 = 0.7;
 
 /// How the loop runs.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ControlConfig {
     /// The period when no experiment runs (holding, jogging), s.
     pub idle_period: f64,
@@ -82,6 +85,12 @@ pub struct ControlConfig {
     /// then overruns.
     #[doc(hidden)]
     pub test_slow_step: Option<Duration>,
+    /// Commissioning's pretension, thresholds and tolerances (the rig configuration's
+    /// `commission`).
+    pub commission: CommissionConfig,
+    /// The rig configuration file that commissioning stores the zeros in (`--rig-config`);
+    /// `None`: they are in use until the bridge stops.
+    pub rig_config_path: Option<PathBuf>,
 }
 
 impl Default for ControlConfig {
@@ -97,6 +106,8 @@ impl Default for ControlConfig {
             service_interval: Duration::from_millis(5),
             enable_attempts: 3,
             test_slow_step: None,
+            commission: CommissionConfig::default(),
+            rig_config_path: None,
         }
     }
 }
@@ -144,6 +155,8 @@ pub enum ControlCommand {
         /// Who asked.
         by: Option<ClientId>,
     },
+    /// Commission the rig (tension, zeros, IMU tilt).
+    Commission,
     /// Clear the e-stop and re-enable the rig.
     ResetEStop {
         /// Who asked.
@@ -155,7 +168,10 @@ pub enum ControlCommand {
 
 impl ControlCommand {
     fn is_motion(&self) -> bool {
-        matches!(self, ControlCommand::Start(_) | ControlCommand::Jog { .. })
+        matches!(
+            self,
+            ControlCommand::Start(_) | ControlCommand::Jog { .. } | ControlCommand::Commission
+        )
     }
 
     /// Whether the command stops something: the rig's long calls give up for it.
@@ -218,6 +234,16 @@ pub enum ControlError {
         /// The period, ms.
         period_ms: f64,
     },
+    /// The rig's zeros are unknown: it must be commissioned before it moves.
+    #[error(
+        "the rig's spool zeros are unknown since it was opened (relative encoders): commission \
+         it first (the `commission` command, or `cdcr-rig commission`), or declare \
+         absolute_encoders in its configuration"
+    )]
+    ZeroUnknown,
+    /// Commissioning is in progress.
+    #[error("the rig is being commissioned: stop it first")]
+    Commissioning,
     /// A stop came while the run's controller was being measured.
     #[error("the start was cancelled by a stop ({0})")]
     Cancelled(String),
@@ -236,7 +262,10 @@ impl ControlError {
             ControlError::Config(_) => ErrorCode::InvalidConfig,
             ControlError::Rig(_) => ErrorCode::Rig,
             ControlError::LeaseChanged | ControlError::NoOperator => ErrorCode::NotOperator,
-            ControlError::Running | ControlError::Cancelled(_) => ErrorCode::Busy,
+            ControlError::Running | ControlError::Cancelled(_) | ControlError::Commissioning => {
+                ErrorCode::Busy
+            }
+            ControlError::ZeroUnknown => ErrorCode::ZeroUnknown,
             ControlError::TooSlow { .. } => ErrorCode::TooSlow,
             ControlError::ShuttingDown => ErrorCode::ShuttingDown,
         }
@@ -507,6 +536,7 @@ enum Activity {
     Idle,
     Jog { target: [f64; 2], until: Instant },
     Experiment(Box<RunningExperiment>),
+    Commission(Box<commission::Commissioning>),
 }
 
 /// What one tick did, for telemetry.
@@ -906,7 +936,19 @@ impl ControlLoop {
         if matches!(self.activity, Activity::Experiment(_)) || self.pending_start.is_some() {
             return Err(ControlError::Running);
         }
+        if matches!(self.activity, Activity::Commission(_)) {
+            return Err(ControlError::Commissioning);
+        }
         Ok(())
+    }
+
+    /// Whether the rig may move by a jog or a run: its zeros are known.
+    fn check_zero(&self) -> Result<(), ControlError> {
+        if self.rig.zero_known() {
+            Ok(())
+        } else {
+            Err(ControlError::ZeroUnknown)
+        }
     }
 
     fn execute(
@@ -921,6 +963,7 @@ impl ControlLoop {
         match command {
             ControlCommand::Start(_) | ControlCommand::Shutdown => Ok(ControlReply::Done),
             ControlCommand::Jog { theta, alpha } => {
+                self.check_zero()?;
                 self.policy.check_jog(theta, alpha)?;
                 let from = match &self.last_sample {
                     Some(s) => s.estimate,
@@ -948,6 +991,7 @@ impl ControlLoop {
                 );
                 Ok(ControlReply::Done)
             }
+            ControlCommand::Commission => self.start_commission(),
             ControlCommand::Stop { reason } => {
                 self.refuse_pending(ControlError::Cancelled(reason.clone()));
                 self.controlled_stop(&reason, "stopped");
@@ -1005,7 +1049,10 @@ impl ControlLoop {
             }
             Err(e)
         };
-        if let Err(e) = self.check_motion(generation) {
+        if let Err(e) = self
+            .check_motion(generation)
+            .and_then(|()| self.check_zero())
+        {
             return refuse(reply, e);
         }
         let run = match RigRun::new((*config).clone()) {
@@ -1132,6 +1179,7 @@ impl ControlLoop {
 
     /// Ends a run in progress with `status`.
     fn end_run(&mut self, status: &str) {
+        self.abort_commission(status);
         if let Activity::Experiment(run) = std::mem::replace(&mut self.activity, Activity::Idle) {
             let _ = self.planner.send(Job::End);
             let mean = run.mean_error();
@@ -1157,6 +1205,11 @@ impl ControlLoop {
     /// something was moving or when a client asked for it (the bridge's own stops of a robot
     /// already at rest, e.g. on a lease change, pass silently).
     fn controlled_stop(&mut self, reason: &str, status: &str) {
+        if matches!(self.activity, Activity::Commission(_)) {
+            // Commissioning cannot hold half done: it stops as every abort of it does.
+            self.abort_commission(reason);
+            return;
+        }
         let was_moving = !matches!(self.activity, Activity::Idle);
         let result = self.rig.stop();
         let announce = was_moving || reason == "command";
@@ -1298,15 +1351,22 @@ impl ControlLoop {
         };
         self.take_rig_events();
         let moving = !matches!(self.activity, Activity::Idle);
+        // Commissioning moves the cables with zeros not yet known (the estimate means nothing
+        // until it ends): it checks the drives' currents and faults itself.
+        let commissioning = matches!(self.activity, Activity::Commission(_));
         if moving && !self.shared.watchdog.alive(Instant::now()) {
             self.controlled_stop("heartbeat_timeout", "stopped");
-        } else if moving && let Err(e) = self.policy.check_sample(&sample) {
+        } else if moving
+            && !commissioning
+            && let Err(e) = self.policy.check_sample(&sample)
+        {
             self.fault(format!("rig state: {e}"));
         }
         let report = match &self.activity {
             Activity::Idle => TickReport::default(),
             Activity::Jog { .. } => self.jog_tick(&sample),
             Activity::Experiment(_) => self.experiment_tick(&sample),
+            Activity::Commission(_) => self.commission_tick(),
         };
         self.take_rig_events();
         self.last_sample = Some(sample);
@@ -1527,6 +1587,7 @@ impl ControlLoop {
             Activity::Idle if latched => (Mode::Estopped, None, None),
             Activity::Idle => (Mode::Idle, None, None),
             Activity::Jog { target, .. } => (Mode::Jog, None, Some(*target)),
+            Activity::Commission(_) => (Mode::Commission, None, None),
             Activity::Experiment(r) => (
                 Mode::Experiment,
                 Some(RunProgress {
@@ -1567,6 +1628,7 @@ impl ControlLoop {
             estop_reason: self.shared.estop_reason(),
             health: Some(sample.health.clone()),
             notes: self.notes.clone(),
+            zero_known: Some(self.rig.zero_known()),
         };
         self.telemetry.send_replace(Arc::new(telemetry));
     }

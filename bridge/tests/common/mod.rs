@@ -36,13 +36,26 @@ impl TestBridge {
 
     /// A bridge whose simulated rig draws its noise from `seed`.
     pub async fn start_seeded(seed: u64, adjust: impl FnOnce(&mut BridgeConfig)) -> Self {
+        Self::start_rig("sim", &RigOptions { seed, config: None }, |config, _| {
+            adjust(config);
+        })
+        .await
+    }
+
+    /// A bridge on the rig `spec` opened with `options`; `adjust` is given the configuration
+    /// and the run log's (temporary) directory.
+    pub async fn start_rig(
+        spec: &str,
+        options: &RigOptions,
+        adjust: impl FnOnce(&mut BridgeConfig, &std::path::Path),
+    ) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let mut config = BridgeConfig::new(Token::new(TOKEN).unwrap());
         config.bind = "127.0.0.1:0".parse().unwrap();
         config.db = dir.path().join("runs.sqlite");
         config.web_dir = None;
-        adjust(&mut config);
-        let rig = open_rig("sim", &RigOptions { seed, config: None }).unwrap();
+        adjust(&mut config, dir.path());
+        let rig = open_rig(spec, options).unwrap();
         let bridge = Bridge::start(config, rig).await.unwrap();
         Self { bridge, dir }
     }

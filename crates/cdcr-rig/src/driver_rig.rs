@@ -29,6 +29,17 @@
 //!
 //! Near the straight pose the rig keeps its own bending plane `α` ([`BendingPlane`]): the
 //! estimate's is noise there, and would aim the first bend in a random direction.
+//!
+//! Limits during runs: with [`DriverRigConfig::current_limits`], every servo reading (each
+//! [`Rig::sample`], so every tick of every run, and the reads of enable and stop) is checked
+//! against its cable's limit: a current beyond it (in magnitude) is a device fault
+//! ([`FaultKind::OverCurrent`], [`RigError::OverCurrent`]), and so is a drive that reports no
+//! current while its cable has a limit ([`FaultKind::State`]); every drive is then stopped as
+//! for any other fault.
+//!
+//! Zeros: with relative encoders ([`DriverRigConfig::absolute_encoders`] false) the spool zeros
+//! are unknown when the rig is opened ([`Rig::zero_known`]) until commissioning sets them
+//! ([`Rig::set_spool_zeros`], [`crate::commission`]).
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -106,6 +117,14 @@ pub struct DriverRigConfig {
     pub host_heartbeat: Option<HostHeartbeat>,
     /// Notes about the protocol that a user should know (e.g. the SCA's missing watchdog).
     pub notes: Vec<String>,
+    /// Whether the motors' encoders keep their position through a power cycle, so that the
+    /// configured spool zeros hold from the start ([`Rig::zero_known`]). Default false: the
+    /// zeros are unknown until commissioning.
+    pub absolute_encoders: bool,
+    /// Each cable's largest drive current, A (in magnitude; for a CiA 402 drive with 0x6077,
+    /// the torque-producing current of its torque): beyond it the rig stops with a
+    /// [`FaultKind::OverCurrent`] fault. `None` (default): not watched.
+    pub current_limits: Option<[f64; 4]>,
 }
 
 impl DriverRigConfig {
@@ -127,6 +146,8 @@ impl DriverRigConfig {
             stop_on_fault: true,
             host_heartbeat: None,
             notes: Vec::new(),
+            absolute_encoders: false,
+            current_limits: None,
         }
     }
 
@@ -140,6 +161,21 @@ impl DriverRigConfig {
 enum Estimator {
     Encoders,
     Filter(Box<dyn StateEstimator + Send>),
+}
+
+impl Estimator {
+    /// A fresh estimator of `config`, at the straight pose.
+    fn of(config: &DriverRigConfig) -> Self {
+        match &config.estimator {
+            EstimatorConfig::Exact => Estimator::Encoders,
+            EstimatorConfig::Ekf(s) => {
+                Estimator::Filter(Box::new(Ekf::new(*s, config.sensors, config.geometry)))
+            }
+            EstimatorConfig::Fusion(s) => {
+                Estimator::Filter(Box::new(Fusion::new(*s, config.sensors, config.geometry)))
+            }
+        }
+    }
 }
 
 /// A clock in seconds, shared by whoever times the rig.
@@ -248,6 +284,8 @@ pub struct DriverRig {
     /// of a driver's range).
     call_errors: Vec<RigError>,
     foreign: u64,
+    /// Whether the spool zeros in use are the robot's ([`Rig::zero_known`]).
+    zero_known: bool,
 }
 
 impl DriverRig {
@@ -287,20 +325,18 @@ impl DriverRig {
                 "host heartbeat {h:?}: node must be in 1..=127 and the period positive"
             )));
         }
-        let estimator = match &config.estimator {
-            EstimatorConfig::Exact => Estimator::Encoders,
-            EstimatorConfig::Ekf(s) => {
-                Estimator::Filter(Box::new(Ekf::new(*s, config.sensors, config.geometry)))
-            }
-            EstimatorConfig::Fusion(s) => {
-                Estimator::Filter(Box::new(Fusion::new(*s, config.sensors, config.geometry)))
-            }
-        };
+        if let Some(limits) = config.current_limits
+            && let Some(bad) = limits.iter().find(|l| !(l.is_finite() && **l > 0.0))
+        {
+            return Err(RigError::Config(format!(
+                "current limit {bad} A must be positive and finite"
+            )));
+        }
+        let estimator = Estimator::of(&config);
         let straight = tip_position(&config.geometry, JointState::default());
         let plane = BendingPlane::new(straight_theta(&config.sensors));
         Ok(Self {
             kind: kind.into(),
-            config,
             buses,
             servos,
             imu,
@@ -326,6 +362,8 @@ impl DriverRig {
             stop: None,
             call_errors: Vec::new(),
             foreign: 0,
+            zero_known: config.absolute_encoders,
+            config,
         })
     }
 
@@ -670,6 +708,7 @@ impl DriverRig {
                 if let Completed::Reading(r) = completed {
                     self.readings[i] = r;
                     self.encoders[i] = self.config.spools[i].cable(r.position);
+                    self.check_current(i, &r, now);
                 }
             }
             Err(RigError::Preempted { .. }) => {}
@@ -701,6 +740,37 @@ impl DriverRig {
                 }
             }
             Err(e) => self.servo_fault(i, &e, now),
+        }
+    }
+
+    /// A reading against its cable's current limit, if it has one.
+    fn check_current(&mut self, i: usize, reading: &ServoReading, now: Time) {
+        let Some(limit) = self.config.current_limits.map(|l| l[i]) else {
+            return;
+        };
+        let device = self.servos[i].name().to_owned();
+        match reading.current {
+            Some(current) if current.abs() <= limit => {}
+            Some(current) => {
+                let e = RigError::OverCurrent {
+                    device,
+                    cable: i + 1,
+                    current_a: current,
+                    limit_a: limit,
+                };
+                self.servo_fault(i, &e, now);
+            }
+            None => {
+                let e = RigError::State {
+                    device,
+                    what: format!(
+                        "reports no current, but cable {} has a current limit ({limit} A): \
+                         the limit cannot be watched",
+                        i + 1
+                    ),
+                };
+                self.servo_fault(i, &e, now);
+            }
         }
     }
 
@@ -1097,6 +1167,14 @@ impl Rig for DriverRig {
             return Err(e);
         }
         self.read_servos();
+        // A fault the first read found (a current beyond its limit, or none to watch): its
+        // stop is on its way.
+        if let Some(f) = self.faults.first() {
+            return Err(RigError::State {
+                device: f.device.clone(),
+                what: format!("a fault during enable: {}", f.detail),
+            });
+        }
         // Hold where the cables are.
         let here = self.encoders;
         self.enabled = true;
@@ -1215,6 +1293,43 @@ impl Rig for DriverRig {
         let now = self.now();
         self.begin_stop(StopCause::Fault, StopLevel::QuickStop, now);
         self.pump(Until::Stopped, now + self.config.io_budget, false);
+        Ok(())
+    }
+
+    fn zero_known(&self) -> bool {
+        self.zero_known
+    }
+
+    fn spool_zeros(&self) -> Option<[f64; 4]> {
+        Some(self.config.spools.map(|s| s.zero))
+    }
+
+    /// Re-expresses the held targets and the latest readings in the new zeros (the motors do
+    /// not move) and starts the estimator afresh from the new cable readings.
+    fn set_spool_zeros(&mut self, zeros: [f64; 4], known: bool) -> Result<(), RigError> {
+        if let Some(bad) = zeros.iter().find(|z| !z.is_finite()) {
+            return Err(RigError::Config(format!("spool zero {bad} must be finite")));
+        }
+        for (i, &zero) in zeros.iter().enumerate() {
+            let old = self.config.spools[i];
+            let new = Spool { zero, ..old };
+            self.targets[i] = new.cable(old.turns(self.targets[i]));
+            self.encoders[i] = new.cable(self.readings[i].position);
+            self.config.spools[i] = new;
+        }
+        self.zero_known = known;
+        self.estimator = Estimator::of(&self.config);
+        self.plane = BendingPlane::new(straight_theta(&self.config.sensors));
+        self.update_estimate();
+        Ok(())
+    }
+
+    fn imu_mounting(&self) -> Option<ImuMounting> {
+        Some(self.config.mounting)
+    }
+
+    fn set_imu_mounting(&mut self, mounting: ImuMounting) -> Result<(), RigError> {
+        self.config.mounting = mounting;
         Ok(())
     }
 }

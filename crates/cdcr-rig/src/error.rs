@@ -125,6 +125,19 @@ pub enum RigError {
     /// A long operation (enable) given up because a stop was asked for.
     #[error("interrupted: a stop was asked for")]
     Interrupted,
+    /// A drive's current (or the torque-producing current its torque reading stands for) beyond
+    /// the limit configured for its cable ([`crate::driver_rig::DriverRigConfig::current_limits`]).
+    #[error("{device}: current {current_a:.3} A beyond the limit {limit_a:.3} A of cable {cable}")]
+    OverCurrent {
+        /// The device.
+        device: String,
+        /// The cable, 1–4.
+        cable: usize,
+        /// The current read, A.
+        current_a: f64,
+        /// The limit, A.
+        limit_a: f64,
+    },
 }
 
 /// Why a received frame was not understood: such frames are counted and dropped by the drivers.

@@ -12,11 +12,14 @@
 //! - [`run`]: an experiment on any rig.
 //! - [`select`]: a rig from a spec (`sim`, `socketcan:can0`, `socketcand:HOST:PORT:can0`) and a configuration.
 //! - [`probe`]: what is on the buses against the configuration (`cdcr-rig probe`).
+//! - [`commission`]: tension the cables, find the spool zeros, check the IMU
+//!   (`cdcr-rig commission`).
 //! - [`error`]: typed errors and frame counters.
 //!
 //! `docs/rig.md` has the wiring, identifiers, bit rates and bring-up.
 
 pub mod bus;
+pub mod commission;
 pub mod driver_rig;
 pub mod error;
 pub mod frame;

@@ -31,7 +31,7 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use crate::error::RigError;
-use crate::imu::ImuReading;
+use crate::imu::{ImuMounting, ImuReading};
 use crate::servo::{ServoReading, StopLevel};
 
 /// What kind of failure a device fault is.
@@ -50,6 +50,8 @@ pub enum FaultKind {
     Bus,
     /// The IMU reported an error.
     Imu,
+    /// A drive's current beyond the limit configured for its cable.
+    OverCurrent,
 }
 
 impl FaultKind {
@@ -61,6 +63,7 @@ impl FaultKind {
             RigError::Alarm { .. } => Self::Alarm,
             RigError::Emergency { .. } => Self::Emergency,
             RigError::Bus(_) => Self::Bus,
+            RigError::OverCurrent { .. } => Self::OverCurrent,
             _ => Self::State,
         }
     }
@@ -411,6 +414,57 @@ pub trait Rig: Send {
     fn fault_stop(&mut self) -> Result<(), RigError> {
         self.estop()
     }
+
+    /// Whether the cables' zeros are known: the spool zeros in use put every cable at its
+    /// straight-robot length. True for absolute encoders whose zeros the configuration holds
+    /// ([`crate::select::RigConfig::absolute_encoders`]), after
+    /// [`set_spool_zeros`](Self::set_spool_zeros) with `known` (commissioning,
+    /// [`crate::commission`]), and for a simulation without power-up offsets (the default).
+    /// A rig with relative encoders starts with its zeros unknown at every power-up (for the
+    /// host: every time it is opened); a caller must not jog or run it until they are known.
+    fn zero_known(&self) -> bool {
+        true
+    }
+
+    /// The spools' zeros in use, motor turns (cables 1–4), where the rig has spools.
+    fn spool_zeros(&self) -> Option<[f64; 4]> {
+        None
+    }
+
+    /// Puts the spools' zeros (the motor position of each cable at its straight-robot length,
+    /// turns) in place of the present ones. The drives hold where they are: the present
+    /// targets and readings are re-expressed in the new zeros (a cable at the new zero reads
+    /// 0 cm). `known`: whether these zeros are the robot's (commissioned) or provisional
+    /// (commissioning measures from where the cables happen to be);
+    /// [`zero_known`](Self::zero_known) says so from then on.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for a rig without spools or a non-finite zero.
+    fn set_spool_zeros(&mut self, zeros: [f64; 4], known: bool) -> Result<(), RigError> {
+        let _ = (zeros, known);
+        Err(RigError::Config(format!(
+            "{}: the rig has no spools to zero",
+            self.kind()
+        )))
+    }
+
+    /// How the IMU sits on the robot, where the rig has one.
+    fn imu_mounting(&self) -> Option<ImuMounting> {
+        None
+    }
+
+    /// Puts `mounting` in place of the IMU mounting in use (a mounting correction found by
+    /// commissioning); the estimator takes it from the next IMU reading.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for a rig without an IMU.
+    fn set_imu_mounting(&mut self, mounting: ImuMounting) -> Result<(), RigError> {
+        let _ = mounting;
+        Err(RigError::Config(format!(
+            "{}: the rig has no IMU",
+            self.kind()
+        )))
+    }
 }
 
 /// Cable targets for one period of `control` from the joint state `from`, by eq 29 integrated
@@ -644,6 +698,7 @@ impl Rig for PlantRig {
                 position: spool.turns(encoders[i]),
                 speed: spool.motor_speed(speeds[i]),
                 current: None,
+                torque: None,
                 enabled: self.enabled,
                 alarms: 0,
             }),

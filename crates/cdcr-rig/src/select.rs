@@ -4,6 +4,7 @@
 //! | spec | what it opens |
 //! |---|---|
 //! | `sim` | simulated devices on two virtual buses (servos, IMU), moved in real time by the plant, driven through the same drivers as the robot |
+//! | `sim:commissioning` | the same, come up as a real rig with relative encoders does: slack cables, encoders at arbitrary positions, its zeros unknown until commissioned; the drives report the current that holds their cable's tension ([`SimOptions::commissioning`]) |
 //! | `plant` | the core's simulated plant directly, no drivers (the pure simulation) |
 //! | `socketcan:SERVO_IF[,IMU_IF]` | the robot PC's SocketCAN interfaces (default IMU interface `can1`; give the same name twice for one shared bus) |
 //! | `socketcand:HOST:PORT:SERVO_BUS[,IMU_BUS]` | the buses of a socketcand host (`cdcr-socketcand --sim` serves a simulated rig this way) |
@@ -12,18 +13,21 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use cdcr_core::kinematics::RobotGeometry;
-use cdcr_core::plant::PlantConfig;
+use cdcr_core::plant::{DisturbanceConfig, PlantConfig};
 
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::socketcand::{SocketcandClient, parse_target};
 use crate::bus::{CanBus, VirtualBus};
+use crate::commission::CommissionConfig;
 use crate::driver_rig::{Clock, DriverRig, DriverRigConfig, HostHeartbeat, Pacing, RigBuses};
 use crate::error::RigError;
+use crate::imu::ImuMounting;
 use crate::imu::mti::{MtiConfig, MtiReceiver};
 use crate::rig::{PlantRig, Rig, RigEvent, RigLimits, RigSample};
 use crate::servo::cia402::{Cia402Config, Cia402Drive};
 use crate::servo::sca::{ScaConfig, ScaDrive};
 use crate::servo::{ServoDriver, Spool};
+use crate::sim::cables::{CableMechanics, PowerUp};
 use crate::sim::cia402_drive::SimCia402Drive;
 use crate::sim::mti::SimMti;
 use crate::sim::rig::{SimRig, SimRigRunner};
@@ -55,8 +59,23 @@ pub struct RigConfig {
     pub cia402: Cia402Config,
     /// The MTi's CAN output.
     pub imu: MtiConfig,
-    /// Cable `i`'s spool.
+    /// Cable `i`'s spool; its `zero` is what commissioning stores (`cdcr-rig commission`).
     pub spools: [Spool; 4],
+    /// Whether the motors' encoders keep their position through a power cycle (absolute,
+    /// multi-turn), so that the spool zeros stored here hold from the start. Default false:
+    /// the rig's zeros are unknown at every start until it is commissioned, and the bridge
+    /// refuses jogs and runs until then. The `sim` rig ignores it (its zeros are known unless
+    /// `sim:commissioning`). The QDD-NU80-6 has a multi-turn absolute encoder (±127 turns):
+    /// once commissioned, an SCA rig can set this, until its cables are re-hooked.
+    pub absolute_encoders: bool,
+    /// Each cable's largest drive current during every run, A (in magnitude; the
+    /// torque-producing current where a CiA 402 drive reports torque 0x6077): beyond it the
+    /// rig stops every drive with an `over_current` fault. `None` (default): not watched.
+    pub current_limits: Option<[f64; 4]>,
+    /// How the MTi sits on the end disk; commissioning stores its mounting correction here.
+    pub imu_mounting: ImuMounting,
+    /// Commissioning's pretension, thresholds and tolerances ([`CommissionConfig`]).
+    pub commission: CommissionConfig,
     /// The plant preset (`ideal`, `lab`, `lab-ekf`): the estimator and IMU figures the host
     /// uses, and the robot a `sim` rig simulates.
     pub plant: String,
@@ -78,6 +97,10 @@ impl Default for RigConfig {
             cia402: Cia402Config::default(),
             imu: MtiConfig::default(),
             spools: [Spool::default(); 4],
+            absolute_encoders: false,
+            current_limits: None,
+            imu_mounting: ImuMounting::default(),
+            commission: CommissionConfig::default(),
             plant: "lab".into(),
             seed: 1,
             connect_timeout_ms: 2000,
@@ -142,6 +165,9 @@ impl RigConfig {
         };
         Ok(DriverRigConfig {
             spools: self.spools,
+            mounting: self.imu_mounting,
+            absolute_encoders: self.absolute_encoders,
+            current_limits: self.current_limits,
             host_heartbeat,
             notes,
             ..DriverRigConfig::for_plant(&plant, RobotGeometry::default())
@@ -176,6 +202,14 @@ impl RigConfig {
         for s in &self.spools {
             s.validate()?;
         }
+        if let Some(limits) = self.current_limits
+            && let Some(bad) = limits.iter().find(|l| !(l.is_finite() && **l > 0.0))
+        {
+            return Err(RigError::Config(format!(
+                "current limit {bad} A must be positive"
+            )));
+        }
+        self.commission.validate()?;
         self.imu.validate()?;
         self.plant_config().map(|_| ())
     }
@@ -184,8 +218,12 @@ impl RigConfig {
 /// A parsed rig spec.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum RigSpec {
-    /// Simulated devices on virtual buses, through the drivers.
-    Sim,
+    /// Simulated devices on virtual buses, through the drivers; `commissioning`: come up as a
+    /// rig with relative encoders (`sim:commissioning`, [`SimOptions::commissioning`]).
+    Sim {
+        /// Slack cables, arbitrary encoder readings, zeros unknown, currents reported.
+        commissioning: bool,
+    },
     /// The pure simulation.
     Plant,
     /// SocketCAN interfaces.
@@ -219,13 +257,27 @@ fn split_buses(buses: &str) -> Result<(String, String), RigError> {
 }
 
 impl RigSpec {
-    /// Parses `sim`, `plant`, `socketcan:IF[,IF]` or `socketcand:HOST:PORT:BUS[,BUS]`.
+    /// Parses `sim`, `sim:commissioning`, `plant`, `socketcan:IF[,IF]` or
+    /// `socketcand:HOST:PORT:BUS[,BUS]`.
     ///
     /// # Errors
     /// [`RigError::Config`] naming what is wrong.
     pub fn parse(spec: &str) -> Result<Self, RigError> {
         if spec == "sim" {
-            return Ok(Self::Sim);
+            return Ok(Self::Sim {
+                commissioning: false,
+            });
+        }
+        if let Some(option) = spec.strip_prefix("sim:") {
+            return match option {
+                "commissioning" => Ok(Self::Sim {
+                    commissioning: true,
+                }),
+                _ => Err(RigError::Config(format!(
+                    "unknown simulated rig option {option:?} in {spec:?}: expected \
+                     sim:commissioning"
+                ))),
+            };
         }
         if spec == "plant" {
             return Ok(Self::Plant);
@@ -243,8 +295,8 @@ impl RigSpec {
             return Ok(Self::Socketcand { addr, servo, imu });
         }
         Err(RigError::Config(format!(
-            "unknown rig {spec:?}: expected sim, plant, socketcan:IF[,IF] or \
-             socketcand:HOST:PORT:BUS[,BUS]"
+            "unknown rig {spec:?}: expected sim, sim:commissioning, plant, socketcan:IF[,IF] \
+             or socketcand:HOST:PORT:BUS[,BUS]"
         )))
     }
 }
@@ -273,8 +325,77 @@ pub fn simulated_devices_without(
     imu_bus: &VirtualBus,
     without: &[u16],
 ) -> Result<SimRig, RigError> {
+    let options = SimOptions {
+        without: without.to_vec(),
+        ..SimOptions::default()
+    };
+    simulated_devices_with(config, servo_bus, imu_bus, &options)
+}
+
+/// How a simulated rig differs from the lab rig of `docs/rig.md` (whose devices the default
+/// builds).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SimOptions {
+    /// CiA 402 objects the simulated drives lack (e.g. 0x606C).
+    pub without: Vec<u16>,
+    /// Whether the simulated CiA 402 drives have torque actual 0x6077.
+    pub torque_actual: bool,
+    /// The motor rated current the simulated CiA 402 drives report in 0x6075 (and scale
+    /// 0x6077/0x6078 by), mA, when the configuration gives none (`None`: 10 A).
+    pub rated_current_ma: Option<u32>,
+    /// The cables' tension and the drives' currents ([`SimRig::set_mechanics`]); `None`: every
+    /// current reads 0.
+    pub mechanics: Option<CableMechanics>,
+    /// How the rig comes up ([`SimRig::power_up`]): slack cables, encoders reading anything,
+    /// and the host's zeros unknown until commissioned. `None`: taut at the straight pose, each
+    /// encoder at its configured zero there, the zeros known (absolute encoders).
+    pub power_up: Option<PowerUp>,
+    /// The MTi's axes in the end disk's frame (mounted askew); `None`: aligned.
+    pub imu_tilt: Option<nalgebra::UnitQuaternion<f64>>,
+    /// The robot the devices simulate, in place of the configuration's plant preset (whose
+    /// estimator and IMU figures the host still uses).
+    pub plant: Option<PlantConfig>,
+    /// Whether the simulated robot leaves out its plant's slow drift (the `lab` preset's
+    /// 0.02 cm of shape below 0.1 Hz: up to 2° of bend, whatever the cables' tensions, for the
+    /// controllers to fight), so that its straight pose is its tensions'.
+    pub without_drift: bool,
+}
+
+impl SimOptions {
+    /// The `sim:commissioning` rig: slack and encoder readings drawn from `seed`
+    /// ([`PowerUp::drawn`]), the default [`CableMechanics`], CiA 402 drives with 0x6077 and a
+    /// 2 A rated current (2 mA a count of 0x6077/0x6078), and no drift.
+    #[must_use]
+    pub fn commissioning(seed: u64) -> Self {
+        Self {
+            torque_actual: true,
+            rated_current_ma: Some(2000),
+            mechanics: Some(CableMechanics::default()),
+            power_up: Some(PowerUp::drawn(seed)),
+            without_drift: true,
+            ..Self::default()
+        }
+    }
+}
+
+/// As [`simulated_devices`], differing as `options` say.
+///
+/// # Errors
+/// [`RigError::Config`] for an invalid configuration or options.
+pub fn simulated_devices_with(
+    config: &RigConfig,
+    servo_bus: &VirtualBus,
+    imu_bus: &VirtualBus,
+    options: &SimOptions,
+) -> Result<SimRig, RigError> {
     config.validate()?;
-    let plant = config.plant_config()?;
+    let mut plant = match &options.plant {
+        Some(p) => p.clone(),
+        None => config.plant_config()?,
+    };
+    if options.without_drift {
+        plant.disturbance = DisturbanceConfig::none();
+    }
     let mut sim = SimRig::new(
         &plant,
         RobotGeometry::default(),
@@ -294,13 +415,28 @@ pub fn simulated_devices_without(
             ServoProtocol::Cia402 => {
                 let c = Cia402Config {
                     node_id: id,
+                    rated_current_ma: config.cia402.rated_current_ma.or(options.rated_current_ma),
                     ..config.cia402.clone()
                 };
-                sim.add_servo(SimCia402Drive::new(&c).without(without), config.spools[i])?;
+                let mut drive = SimCia402Drive::new(&c).without(&options.without);
+                if options.torque_actual {
+                    drive = drive.with_torque_actual();
+                }
+                sim.add_servo(drive, config.spools[i])?;
             }
         }
     }
-    sim.set_imu(SimMti::new(&config.imu));
+    let mut mti = SimMti::new(&config.imu);
+    if let Some(tilt) = options.imu_tilt {
+        mti = mti.mounted(tilt);
+    }
+    sim.set_imu(mti);
+    if let Some(mechanics) = options.mechanics {
+        sim.set_mechanics(mechanics)?;
+    }
+    if let Some(power_up) = &options.power_up {
+        sim.power_up(power_up)?;
+    }
     Ok(sim)
 }
 
@@ -358,14 +494,25 @@ pub struct SimulatedDriverRig {
 pub const DEVICE_STEP: f64 = 1e-3;
 
 impl SimulatedDriverRig {
-    fn build(config: &RigConfig, pacing: Pacing) -> Result<Self, RigError> {
+    fn build(config: &RigConfig, pacing: Pacing, options: &SimOptions) -> Result<Self, RigError> {
         let servo_bus = VirtualBus::new();
         let imu_bus = VirtualBus::new();
-        let sim = simulated_devices(config, &servo_bus, &imu_bus)?;
+        let sim = simulated_devices_with(config, &servo_bus, &imu_bus, options)?;
         let clock = sim.clock();
+        // Without a power-up the simulated encoders read their zeros at the straight pose:
+        // absolute encoders, whatever the configuration says.
+        let host = RigConfig {
+            absolute_encoders: options.power_up.is_none(),
+            ..config.clone()
+        };
+        let kind = if options.power_up.is_some() {
+            "sim:commissioning"
+        } else {
+            "sim"
+        };
         let inner = driver_rig(
-            "sim",
-            config,
+            kind,
+            &host,
             Box::new(servo_bus.endpoint()),
             Some(Box::new(imu_bus.endpoint())),
             Box::new(clock),
@@ -383,7 +530,15 @@ impl SimulatedDriverRig {
     /// # Errors
     /// [`RigError::Config`] for an invalid configuration.
     pub fn open(config: &RigConfig) -> Result<Self, RigError> {
-        let mut rig = Self::build(config, Pacing::RealTime)?;
+        Self::open_with(config, &SimOptions::default())
+    }
+
+    /// Opens it as [`open`](Self::open) does, the devices differing as `options` say.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for an invalid configuration or options.
+    pub fn open_with(config: &RigConfig, options: &SimOptions) -> Result<Self, RigError> {
+        let mut rig = Self::build(config, Pacing::RealTime, options)?;
         rig.runner = Some(SimRigRunner::start(
             Arc::clone(&rig.sim),
             Duration::from_millis(1),
@@ -396,7 +551,15 @@ impl SimulatedDriverRig {
     /// # Errors
     /// [`RigError::Config`] for an invalid configuration.
     pub fn lockstep(config: &RigConfig) -> Result<Self, RigError> {
-        Self::build(config, Pacing::Lockstep)
+        Self::lockstep_with(config, &SimOptions::default())
+    }
+
+    /// Opens it as [`lockstep`](Self::lockstep) does, the devices differing as `options` say.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for an invalid configuration or options.
+    pub fn lockstep_with(config: &RigConfig, options: &SimOptions) -> Result<Self, RigError> {
+        Self::build(config, Pacing::Lockstep, options)
     }
 
     /// Advances a lockstep rig's devices by `period` s in steps of about [`DEVICE_STEP`]
@@ -479,6 +642,21 @@ impl Rig for SimulatedDriverRig {
     fn fault_stop(&mut self) -> Result<(), RigError> {
         self.inner.fault_stop()
     }
+    fn zero_known(&self) -> bool {
+        self.inner.zero_known()
+    }
+    fn spool_zeros(&self) -> Option<[f64; 4]> {
+        self.inner.spool_zeros()
+    }
+    fn set_spool_zeros(&mut self, zeros: [f64; 4], known: bool) -> Result<(), RigError> {
+        self.inner.set_spool_zeros(zeros, known)
+    }
+    fn imu_mounting(&self) -> Option<ImuMounting> {
+        self.inner.imu_mounting()
+    }
+    fn set_imu_mounting(&mut self, mounting: ImuMounting) -> Result<(), RigError> {
+        self.inner.set_imu_mounting(mounting)
+    }
 }
 
 /// The drivers on real buses opened by `open_bus`: the servos' bus, and the IMU's unless it is
@@ -520,7 +698,14 @@ pub fn open(spec: &str, config: &RigConfig) -> Result<Box<dyn Rig>, RigError> {
             RobotGeometry::default(),
             config.seed,
         )?),
-        RigSpec::Sim => Box::new(SimulatedDriverRig::open(config)?),
+        RigSpec::Sim { commissioning } => Box::new(SimulatedDriverRig::open_with(
+            config,
+            &if commissioning {
+                SimOptions::commissioning(config.seed)
+            } else {
+                SimOptions::default()
+            },
+        )?),
         RigSpec::SocketCan { servo, imu } => Box::new(hardware_rig(
             format!("socketcan:{servo},{imu}"),
             config,
@@ -544,7 +729,18 @@ mod tests {
 
     #[test]
     fn specs_parse() {
-        assert_eq!(RigSpec::parse("sim").unwrap(), RigSpec::Sim);
+        assert_eq!(
+            RigSpec::parse("sim").unwrap(),
+            RigSpec::Sim {
+                commissioning: false
+            }
+        );
+        assert_eq!(
+            RigSpec::parse("sim:commissioning").unwrap(),
+            RigSpec::Sim {
+                commissioning: true
+            }
+        );
         assert_eq!(
             RigSpec::parse("socketcan:can0").unwrap(),
             RigSpec::SocketCan {
@@ -571,6 +767,8 @@ mod tests {
         for bad in [
             "",
             "simulator",
+            "sim:x",
+            "sim:",
             "socketcan:",
             "socketcand:host:can0",
             "socketcan:a,b,c",
@@ -625,6 +823,104 @@ mod tests {
             let s = rig.sample().unwrap();
             assert!(s.servos.iter().all(|r| !r.enabled), "{s:?}");
         }
+    }
+
+    #[test]
+    fn the_commissioning_fields_parse_and_are_checked() {
+        let json = r#"{"absolute_encoders": true, "current_limits": [2, 2, 2.5, 2],
+            "imu_mounting": {"base_from_reference": [1, 0, 0, 0],
+                             "disk_from_sensor": [0.6, 0.8, 0, 0]},
+            "commission": {"pretension_a": 0.3}}"#;
+        let c: RigConfig = serde_json::from_str(json).unwrap();
+        c.validate().unwrap();
+        assert!(c.absolute_encoders);
+        assert_eq!(c.current_limits, Some([2.0, 2.0, 2.5, 2.0]));
+        assert!((c.imu_mounting.disk_from_sensor.i - 0.8).abs() < 1e-12);
+        assert!((c.commission.pretension_a - 0.3).abs() < 1e-12);
+        let back: RigConfig = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back, c);
+        let d = c.driver_config().unwrap();
+        assert!(d.absolute_encoders);
+        assert_eq!(d.current_limits, c.current_limits);
+        assert_eq!(d.mounting, c.imu_mounting);
+        // A limit that is not positive; a mounting that is not a rotation.
+        let c = RigConfig {
+            current_limits: Some([1.0, 0.0, 1.0, 1.0]),
+            ..RigConfig::default()
+        };
+        assert!(c.validate().is_err());
+        let bad = r#"{"imu_mounting": {"base_from_reference": [1, 0, 0, 0],
+                                       "disk_from_sensor": [1, 1, 0, 0]}}"#;
+        assert!(serde_json::from_str::<RigConfig>(bad).is_err());
+        let c = RigConfig {
+            commission: CommissionConfig {
+                contact_a: 2.0,
+                ..CommissionConfig::default()
+            },
+            ..RigConfig::default()
+        };
+        assert!(c.validate().is_err());
+    }
+
+    #[test]
+    fn zeros_are_known_on_the_sim_and_with_absolute_encoders_only() {
+        let config = RigConfig::default();
+        let sim = SimulatedDriverRig::lockstep(&config).unwrap();
+        assert_eq!(sim.kind(), "sim");
+        assert!(sim.zero_known(), "the sim declares absolute encoders");
+        let mut slack =
+            SimulatedDriverRig::lockstep_with(&config, &SimOptions::commissioning(3)).unwrap();
+        assert_eq!(slack.kind(), "sim:commissioning");
+        assert!(!slack.zero_known());
+        assert_eq!(slack.spool_zeros(), Some([0.0; 4]));
+        // The power-up's encoder readings, whatever the configured zeros.
+        slack.enable().unwrap();
+        let s = slack.sample().unwrap();
+        let expected = SimOptions::commissioning(3).power_up.unwrap().encoder_turns;
+        for (r, e) in s.servos.iter().zip(expected) {
+            assert!(
+                (r.position - e).abs() < 1e-4,
+                "{:?} vs {expected:?}",
+                s.servos
+            );
+        }
+        // Provisional zeros: still unknown; commissioned ones: known.
+        slack.set_spool_zeros(expected, false).unwrap();
+        assert!(!slack.zero_known());
+        assert!(
+            slack
+                .sample()
+                .unwrap()
+                .cables
+                .iter()
+                .all(|c| c.abs() < 1e-4)
+        );
+        slack.set_spool_zeros(expected, true).unwrap();
+        assert!(slack.zero_known());
+        assert!(slack.set_spool_zeros([f64::NAN; 4], true).is_err());
+        // Hardware: as the configuration declares.
+        for absolute in [false, true] {
+            let bus = VirtualBus::new();
+            let c = RigConfig {
+                absolute_encoders: absolute,
+                ..RigConfig::default()
+            };
+            let rig = driver_rig(
+                "test",
+                &c,
+                Box::new(bus.endpoint()),
+                None,
+                Box::new(|| 0.0),
+                Pacing::Lockstep,
+            )
+            .unwrap();
+            assert_eq!(rig.zero_known(), absolute);
+        }
+        // The pure simulation has no spools, and nothing to zero.
+        let mut plant = open("plant", &config).unwrap();
+        assert!(plant.zero_known());
+        assert_eq!(plant.spool_zeros(), None);
+        assert!(plant.set_spool_zeros([0.0; 4], true).is_err());
     }
 
     #[test]

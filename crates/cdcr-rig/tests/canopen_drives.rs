@@ -390,6 +390,15 @@ fn serial() -> MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
+/// The aborts of the driver's probe of torque actual 0x6077 (the python drives have none, so
+/// the driver reads 0x6078): how many, and the other aborts.
+fn torque_probes(aborts: Vec<&str>) -> (usize, Vec<&str>) {
+    let (torque, others): (Vec<&str>, Vec<&str>) = aborts
+        .into_iter()
+        .partition(|a| a.contains(" 0x6077 0 0x06020000"));
+    (torque.len(), others)
+}
+
 #[test]
 fn the_cia402_driver_runs_drives_made_with_python_canopen() {
     let _serial = serial();
@@ -648,12 +657,16 @@ fn the_cia402_driver_runs_drives_made_with_python_canopen() {
         .filter(|e| matches!(e, RigEvent::Fault(_)))
         .collect();
     assert!(faults.is_empty(), "no fault over the run: {faults:#?}");
-    let aborts = b.py.with("sdo-abort ");
+    let (torque, aborts) = torque_probes(b.py.with("sdo-abort "));
     assert_eq!(
         aborts,
         vec![format!("sdo-abort {WITHOUT_VELOCITY} 0x606c 0 0x06020000")],
         "python-canopen aborted only node {WITHOUT_VELOCITY}'s probe of 0x606C (object does not \
          exist)"
+    );
+    assert_eq!(
+        torque, 4,
+        "each drive's probe of 0x6077 at enable (absent: 0x6078 is read)"
     );
     let odd: Vec<&str> =
         b.py.lines
@@ -833,12 +846,13 @@ fn an_emergency_from_a_python_drive_quick_stops_the_others_and_enable_resets_it(
                 .all(|d| d.confirmed == Some(StopLevel::Disable)),
         "{report:?}"
     );
-    let aborts = b.py.with("sdo-abort ");
+    let (torque, aborts) = torque_probes(b.py.with("sdo-abort "));
     assert_eq!(
         aborts,
         vec![format!("sdo-abort {WITHOUT_VELOCITY} 0x606c 0 0x06020000"); 2],
         "python-canopen aborted only node {WITHOUT_VELOCITY}'s probes of 0x606C, one per enable"
     );
+    assert_eq!(torque, 8, "each drive's probe of 0x6077, one per enable");
     b.py.send("quit");
     println!(
         "EMCY {FAULT_CODE:#06x} from node {FAULTING}: RigEvent::Fault {fault_ms:.1} ms after the \

@@ -691,3 +691,54 @@ fn a_boot_up_message_alone_does_not_start_supervision() {
     std::thread::sleep(Duration::from_millis(150));
     rig.servo.poll().unwrap();
 }
+
+#[test]
+fn torque_actual_is_the_load_where_the_drive_has_it_and_current_actual_where_not() {
+    // 0x6077 (per-mille of the rated torque) read instead of 0x6078: the reading's torque,
+    // and the torque-producing current it stands for (the same per-unit of the rated current).
+    let bus = VirtualBus::new();
+    let drive = Arc::new(Mutex::new(
+        SimCia402Drive::new(&config()).with_torque_actual(),
+    ));
+    let node: Arc<Mutex<dyn SimNode>> = drive.clone();
+    bus.attach(node);
+    let mut servo = Cia402Servo::new(bus.endpoint(), config()).unwrap();
+    let mut sniffer = bus.endpoint();
+    servo.enable().unwrap();
+    drain(&mut sniffer);
+    drive.lock().unwrap().set_feedback(0.0, 0.0, -1.5);
+    let reading = servo.read().unwrap();
+    assert_eq!(reading.torque, Some(-0.15), "1.5 A of a 10 A motor");
+    assert_eq!(reading.current, Some(-1.5));
+    let uploads: Vec<u16> = drain(&mut sniffer)
+        .iter()
+        .filter(|f| f.id() == 0x601 && f.data()[0] == 0x40)
+        .map(|f| u16::from_le_bytes([f.data()[1], f.data()[2]]))
+        .collect();
+    assert!(
+        uploads.contains(&0x6077) && !uploads.contains(&0x6078),
+        "{uploads:x?}"
+    );
+
+    // Without 0x6077 (the simulated drive's default): 0x6078, no torque.
+    let mut rig = Rig::new(config());
+    rig.servo.enable().unwrap();
+    rig.drive().set_feedback(0.0, 0.0, 2.0);
+    let reading = rig.servo.read().unwrap();
+    assert_eq!((reading.torque, reading.current), (None, Some(2.0)));
+
+    // 0x6077 without a rated current (no 0x6075, none configured): the torque alone.
+    let bus = VirtualBus::new();
+    let drive = Arc::new(Mutex::new(
+        SimCia402Drive::new(&config())
+            .with_torque_actual()
+            .without(&[0x6075]),
+    ));
+    let node: Arc<Mutex<dyn SimNode>> = drive.clone();
+    bus.attach(node);
+    let mut servo = Cia402Servo::new(bus.endpoint(), config()).unwrap();
+    servo.enable().unwrap();
+    drive.lock().unwrap().set_feedback(0.0, 0.0, 1.0);
+    let reading = servo.read().unwrap();
+    assert_eq!((reading.torque, reading.current), (Some(0.1), None));
+}

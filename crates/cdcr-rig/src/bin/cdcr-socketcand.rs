@@ -6,6 +6,7 @@
 //! cdcr-socketcand --listen 127.0.0.1:29536 [--bus can0]
 //! cdcr-socketcand --sim [--servo sca|cia402] [--plant lab] [--seed N] [--bus can0] [--imu-bus can1]
 //!                 [--servo-ids 1,2,3,4] [--absent-servo N,…] [--imu-on-servo-bus]
+//!                 [--commissioning]
 //! ```
 //!
 //! Every `< open BUS >` of the named bus is a new endpoint of one shared
@@ -45,6 +46,12 @@
 //! | `--servo-ids A,B,C,D` | the four servos answer at these ids (SCA ids, or CiA 402 nodes 1–127) instead of 1,2,3,4 |
 //! | `--absent-servo N,…` | servo N (1–4) is not on the bus: it answers nothing and sends nothing (as `silence servo N` from the start) |
 //! | `--imu-on-servo-bus` | the MTi sends on `--bus`, among the servos; `--imu-bus` is still served, empty |
+//!
+//! With `--commissioning` the simulated rig comes up as `sim:commissioning` does
+//! ([`SimOptions::commissioning`]): slack cables, encoders at arbitrary positions, drives that
+//! report the current holding their cable's tension (CiA 402: with 0x6077). A host opening it
+//! through socketcand does not know its zeros: `cdcr-rig commission --rig
+//! socketcand:HOST:PORT:can0,can1` finds them.
 
 use std::io::Write as _;
 use std::process::ExitCode;
@@ -55,7 +62,7 @@ use std::time::Duration;
 use cdcr_rig::BusError;
 use cdcr_rig::bus::socketcand::{DEFAULT_PORT, SocketcandServer, validate_bus_name};
 use cdcr_rig::bus::{CanBus, VirtualBus};
-use cdcr_rig::select::{RigConfig, ServoProtocol, simulated_devices, simulated_devices_without};
+use cdcr_rig::select::{RigConfig, ServoProtocol, SimOptions, simulated_devices_with};
 use cdcr_rig::sim::rig::{SimRig, SimRigRunner};
 
 const USAGE: &str = "usage: cdcr-socketcand [--listen HOST:PORT] [--bus NAME] [--sim [OPTIONS]]
@@ -72,6 +79,7 @@ Serves a virtual CAN bus with the socketcand protocol.
   --servo-ids A,B,C,D  the simulated servos' ids (default 1,2,3,4)
   --absent-servo N,…   servo N (1-4) is not on the bus: it answers and sends nothing
   --imu-on-servo-bus   the MTi sends on --bus, among the servos (--imu-bus stays, empty)
+  --commissioning      the rig comes up slack, its encoders anywhere, currents reported
   --report             print each servo state change (and heartbeat consumer timeout)
 Fault injection on stdin (with --sim): silence|restore servo N, slow servo N MS,
 fault servo N CODE, silence|restore imu, imu-error CODE.
@@ -104,6 +112,8 @@ struct Options {
     absent: Vec<usize>,
     /// The MTi on the servos' bus.
     imu_on_servo_bus: bool,
+    /// Slack cables, arbitrary encoders, currents (`sim:commissioning`).
+    commissioning: bool,
 }
 
 /// Parses the arguments after the program name; `Ok(None)` for `--help`.
@@ -121,6 +131,7 @@ fn parse_args(args: impl IntoIterator<Item = String>) -> Result<Option<Options>,
         servo_ids: [1, 2, 3, 4],
         absent: Vec::new(),
         imu_on_servo_bus: false,
+        commissioning: false,
     };
     let mut args = args.into_iter();
     while let Some(arg) = args.next() {
@@ -187,6 +198,7 @@ fn parse_args(args: impl IntoIterator<Item = String>) -> Result<Option<Options>,
                 }
             }
             "--imu-on-servo-bus" => options.imu_on_servo_bus = true,
+            "--commissioning" => options.commissioning = true,
             "-h" | "--help" => return Ok(None),
             other => return Err(format!("unknown argument {other:?}")),
         }
@@ -230,12 +242,14 @@ fn build_buses(options: &Options) -> Result<(Buses, Option<Simulation>), String>
     } else {
         &imu_bus
     };
-    let sim = if options.without.is_empty() {
-        simulated_devices(&config, &servo_bus, mti_bus)
+    let mut sim_options = if options.commissioning {
+        SimOptions::commissioning(options.seed)
     } else {
-        simulated_devices_without(&config, &servo_bus, mti_bus, &options.without)
-    }
-    .map_err(|e| e.to_string())?;
+        SimOptions::default()
+    };
+    sim_options.without.clone_from(&options.without);
+    let sim = simulated_devices_with(&config, &servo_bus, mti_bus, &sim_options)
+        .map_err(|e| e.to_string())?;
     for &i in &options.absent {
         if let Some(servo) = sim.servo(i) {
             servo
@@ -513,6 +527,11 @@ mod tests {
             (w.servo_ids, w.absent, w.imu_on_servo_bus),
             ([1, 2, 3, 9], vec![1, 3], true)
         );
+        assert!(!d.commissioning);
+        let c = parse_args(args(&["--sim", "--commissioning"]))
+            .unwrap()
+            .unwrap();
+        assert!(c.commissioning);
         for bad in [
             &["--servo-ids", "1,2,3"][..],
             &["--servo-ids", "0,1,2,3"],

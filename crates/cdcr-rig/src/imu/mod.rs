@@ -56,8 +56,11 @@ pub trait ImuDriver: Send {
     fn stats(&self) -> FrameStats;
 }
 
-/// How the sensor sits on the robot.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// How the sensor sits on the robot. In a configuration file (JSON) each rotation is a unit
+/// quaternion `[w, x, y, z]`: `{"base_from_reference": [1, 0, 0, 0], "disk_from_sensor":
+/// [1, 0, 0, 0]}` is the default.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "MountingQuaternions", into = "MountingQuaternions")]
 pub struct ImuMounting {
     /// The sensor's reference frame expressed in the robot's base frame.
     pub base_from_reference: UnitQuaternion<f64>,
@@ -72,6 +75,53 @@ impl Default for ImuMounting {
         Self {
             base_from_reference: UnitQuaternion::identity(),
             disk_from_sensor: UnitQuaternion::identity(),
+        }
+    }
+}
+
+/// [`ImuMounting`] as a file holds it: unit quaternions `[w, x, y, z]`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MountingQuaternions {
+    base_from_reference: [f64; 4],
+    disk_from_sensor: [f64; 4],
+}
+
+/// How far from 1 a stored quaternion's norm may be (the file's rounding).
+const QUATERNION_NORM_TOLERANCE: f64 = 1e-6;
+
+fn unit_quaternion(name: &str, [w, x, y, z]: [f64; 4]) -> Result<UnitQuaternion<f64>, String> {
+    let q = Quaternion::new(w, x, y, z);
+    let norm = q.norm();
+    if !norm.is_finite() || (norm - 1.0).abs() > QUATERNION_NORM_TOLERANCE {
+        return Err(format!(
+            "imu mounting {name} = [{w}, {x}, {y}, {z}] is not a unit quaternion [w, x, y, z] \
+             (norm {norm})"
+        ));
+    }
+    // Unit to rounding: kept as written, so that a file round-trips bit for bit.
+    if (norm - 1.0).abs() <= 8.0 * f64::EPSILON {
+        return Ok(UnitQuaternion::new_unchecked(q));
+    }
+    Ok(UnitQuaternion::from_quaternion(q))
+}
+
+impl TryFrom<MountingQuaternions> for ImuMounting {
+    type Error = String;
+    fn try_from(m: MountingQuaternions) -> Result<Self, String> {
+        Ok(Self {
+            base_from_reference: unit_quaternion("base_from_reference", m.base_from_reference)?,
+            disk_from_sensor: unit_quaternion("disk_from_sensor", m.disk_from_sensor)?,
+        })
+    }
+}
+
+impl From<ImuMounting> for MountingQuaternions {
+    fn from(m: ImuMounting) -> Self {
+        let wxyz = |q: UnitQuaternion<f64>| [q.w, q.i, q.j, q.k];
+        Self {
+            base_from_reference: wxyz(m.base_from_reference),
+            disk_from_sensor: wxyz(m.disk_from_sensor),
         }
     }
 }

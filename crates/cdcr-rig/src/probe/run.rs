@@ -10,7 +10,7 @@ use crate::bus::socketcan::SocketCanBus;
 use crate::bus::socketcand::SocketcandClient;
 use crate::bus::{CanBus, VirtualBus};
 use crate::error::{BusError, RigError};
-use crate::select::{RigConfig, RigSpec, simulated_devices};
+use crate::select::{RigConfig, RigSpec, SimOptions, simulated_devices_with};
 use crate::sim::rig::SimRigRunner;
 
 /// The longest the loop sleeps between looks at the buses and the clock.
@@ -137,10 +137,15 @@ pub fn probe(
         RigSpec::Plant => Err(RigError::Config(
             "the plant rig has no buses to probe: give sim, socketcan:… or socketcand:…".into(),
         )),
-        RigSpec::Sim => {
+        RigSpec::Sim { commissioning } => {
             let servo_bus = VirtualBus::new();
             let imu_bus = VirtualBus::new();
-            let sim = simulated_devices(config, &servo_bus, &imu_bus)?;
+            let sim_options = if commissioning {
+                SimOptions::commissioning(config.seed)
+            } else {
+                SimOptions::default()
+            };
+            let sim = simulated_devices_with(config, &servo_bus, &imu_bus, &sim_options)?;
             let _runner = SimRigRunner::start(Arc::new(Mutex::new(sim)), Duration::from_millis(1))?;
             let layout = BusLayout {
                 servo: "sim-servo".into(),

@@ -434,8 +434,15 @@ pub struct ServoReading {
     pub position: f64,
     /// Speed, motor turns per second.
     pub speed: f64,
-    /// Motor current, A (`None` if the protocol's read does not carry it).
+    /// Motor current, A (`None` if the protocol's read does not carry it). On a CiA 402 drive
+    /// that has torque actual 0x6077, the torque-producing current its torque stands for:
+    /// `τ/τ_rated · I_rated` (a synchronous motor's torque is `k_t·i_q`, and its rated torque
+    /// 0x6076 is `k_t` times its rated current 0x6075, so per-unit torque is per-unit current);
+    /// else the current actual 0x6078.
     pub current: Option<f64>,
+    /// Torque, per-unit of the motor's rated torque (CiA 402 torque actual 0x6077 / 1000), where
+    /// the drive reports it.
+    pub torque: Option<f64>,
     /// Whether the servo is enabled and following targets.
     pub enabled: bool,
     /// Raw alarm or fault bits (SCA alarm word; CiA 402 last EMCY error code), 0 if none.

@@ -27,7 +27,10 @@
 //! - Objects can be left out ([`SimCia402Drive::without`]): an SDO transfer to one is aborted
 //!   with 0x06020000, as a drive without it answers.
 //! - The identity 0x1018 is [`SIM_IDENTITY`] with the node id as serial number; 0x6077 (torque
-//!   actual) is absent, as on drives that measure only current.
+//!   actual) is absent, as on drives that measure only current, unless
+//!   [`SimCia402Drive::with_torque_actual`]: then it reports the torque as per-mille of the
+//!   rated torque, which for the simulated motor is the current's per-mille of the rated
+//!   current (torque `k_t·i`, rated torque `k_t` times the rated current).
 
 use crate::frame::CanFrame;
 use crate::servo::cia402::{
@@ -103,6 +106,7 @@ pub struct SimCia402Drive {
     error_code: u16,
     error_register: u8,
     missing: Vec<u16>,
+    torque_actual: bool,
     consumer: Option<(u8, u16)>,
     consumer_last: Option<f64>,
     /// A heartbeat of the watched node came since the last tick.
@@ -172,6 +176,7 @@ impl SimCia402Drive {
             error_code: 0,
             error_register: 0,
             missing: Vec::new(),
+            torque_actual: false,
             consumer: None,
             consumer_last: None,
             consumer_heard: false,
@@ -186,6 +191,13 @@ impl SimCia402Drive {
     #[must_use]
     pub fn without(mut self, indices: &[u16]) -> Self {
         self.missing.extend_from_slice(indices);
+        self
+    }
+
+    /// The same drive with torque actual 0x6077 (see the [module documentation](self)).
+    #[must_use]
+    pub fn with_torque_actual(mut self) -> Self {
+        self.torque_actual = true;
         self
     }
 
@@ -419,6 +431,9 @@ impl SimCia402Drive {
             o::VELOCITY_ACTUAL => SdoValue::from_i32(self.velocity),
             o::MOTOR_RATED_CURRENT => SdoValue::from_u32(self.rated_current_ma),
             o::CURRENT_ACTUAL => {
+                SdoValue::from_i16(current_per_mille(self.current_amps, self.rated_current_ma))
+            }
+            o::TORQUE_ACTUAL if self.torque_actual => {
                 SdoValue::from_i16(current_per_mille(self.current_amps, self.rated_current_ma))
             }
             o::TARGET_POSITION => SdoValue::from_i32(self.target_position),

@@ -6,7 +6,10 @@
 //! - [`mti`]: an MTi-630 with CAN output.
 //! - [`rig`]: four servos and the IMU on one bus, driven by a
 //!   [`SimulatedPlant`](cdcr_core::plant::SimulatedPlant).
+//! - [`cables`]: what commissioning needs of it: slack cables at power-up, encoders that read
+//!   anything, the cables' tension and the currents that hold it.
 
+pub mod cables;
 pub mod cia402_drive;
 pub mod mti;
 pub mod rig;

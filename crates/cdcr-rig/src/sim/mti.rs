@@ -20,6 +20,11 @@
 //!
 //! The MTi takes no commands over CAN (it is configured over UART), so received frames are
 //! ignored.
+//!
+//! A sensor mounted askew on the end disk ([`SimMti::mounted`]: its axes turned by
+//! `disk_from_sensor`) reports the orientation of its own axes, `base_from_disk ·
+//! disk_from_sensor`, and every sensor-frame field in them: what the IMU alignment check of
+//! commissioning finds and corrects ([`crate::commission`]).
 
 use cdcr_core::estimate::ImuSample;
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
@@ -45,6 +50,7 @@ pub struct SimMti {
     counter: u16,
     silent: bool,
     groups: u64,
+    disk_from_sensor: UnitQuaternion<f64>,
 }
 
 impl SimMti {
@@ -62,7 +68,16 @@ impl SimMti {
             counter: 0,
             silent: false,
             groups: 0,
+            disk_from_sensor: UnitQuaternion::identity(),
         }
+    }
+
+    /// The same sensor mounted on the end disk with its axes turned by `disk_from_sensor`
+    /// (the sensor's axes in the disk's frame).
+    #[must_use]
+    pub fn mounted(mut self, disk_from_sensor: UnitQuaternion<f64>) -> Self {
+        self.disk_from_sensor = disk_from_sensor;
+        self
     }
 
     /// Fault injection: an Error message with `code` goes out at the next tick, before any
@@ -91,17 +106,23 @@ impl SimMti {
             .all(|v| v.is_finite() && v.abs() <= 1.0 + 1e-6)
             && raw.norm().is_finite()
             && raw.norm() > 0.5;
-        let mut q = if valid {
+        let disk = if valid {
             UnitQuaternion::new_normalize(raw)
         } else {
             UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0))
+        };
+        // The sensor's own axes (the disk's, unless mounted askew).
+        let mut q = if valid {
+            disk * self.disk_from_sensor
+        } else {
+            disk
         };
         // One of the two quaternions of a rotation: the one with w ≥ 0.
         if q.w < 0.0 {
             q = UnitQuaternion::new_unchecked(-q.into_inner());
         }
         let free_disk = sample.acceleration / 100.0;
-        let free_reference = q * free_disk;
+        let free_reference = disk * free_disk;
         let felt = q.inverse() * (free_reference + Vector3::new(0.0, 0.0, GRAVITY));
         let rate = match self.previous {
             Some(previous) if sample.interval > 0.0 => {

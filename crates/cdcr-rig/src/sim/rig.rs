@@ -9,6 +9,12 @@
 //! The devices' plant runs without an estimator of its own (the host estimates from the
 //! frames it decodes) and without a rest phase (the host rests the real robot itself).
 //! [`SimRigRunner`] advances a shared `SimRig` in real time on its own thread, for a bridge.
+//!
+//! For commissioning ([`crate::commission`]) the rig can report the drives' currents
+//! ([`SimRig::set_mechanics`]: the cables' tension and the current that holds it) and come up
+//! as a real one with relative encoders does ([`SimRig::power_up`]: slack cables, encoders that
+//! read anything); see [`super::cables`]. Without them (the default) every current reads 0, the
+//! cables are taut at the straight pose and each encoder reads its configured zero there.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -17,8 +23,10 @@ use std::time::{Duration, Instant};
 
 use cdcr_core::estimate::EstimatorConfig;
 use cdcr_core::kinematics::RobotGeometry;
+use cdcr_core::plant::actuation::play;
 use cdcr_core::plant::{Plant, PlantConfig, SimulatedPlant};
 
+use super::cables::{CableMechanics, CurrentSensors, PowerUp};
 use super::{SimImu, SimNode, SimServo};
 use crate::bus::VirtualBus;
 use crate::error::RigError;
@@ -94,7 +102,17 @@ pub struct SimRig {
     imu: Option<Arc<Mutex<dyn SimImu>>>,
     published_imu: f64,
     clock: Arc<AtomicU64>,
+    seed: u64,
+    /// The plant time at which the devices' time starts (after [`SimRig::power_up`]), s.
+    time_origin: f64,
+    /// Each cable's driven end, cm: the spool through the play band (as the plant has it).
+    driven: [f64; 4],
+    currents: Option<CurrentSensors>,
+    last_currents: [f64; 4],
 }
+
+/// How long [`SimRig::power_up`] gives the plant's servos to pay the slack out, s.
+const POWER_UP_TIME: f64 = 2.0;
 
 impl SimRig {
     /// The rig of `config` (its estimator and rest phase are dropped: see the
@@ -127,7 +145,101 @@ impl SimRig {
             imu: None,
             published_imu: 0.0,
             clock: Arc::new(AtomicU64::new(0f64.to_bits())),
+            seed,
+            time_origin: 0.0,
+            driven: [0.0; 4],
+            currents: None,
+            last_currents: [0.0; 4],
         })
+    }
+
+    /// The drives report the current that holds their cable's tension, by `mechanics`
+    /// (offsets and noise drawn from the rig's seed); without it they report 0.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for invalid mechanics.
+    pub fn set_mechanics(&mut self, mechanics: CableMechanics) -> Result<(), RigError> {
+        mechanics.validate()?;
+        self.currents = Some(CurrentSensors::new(mechanics, self.seed));
+        Ok(())
+    }
+
+    /// Brings the rig up as `power_up` says, before any device time has passed and after the
+    /// four servos are attached: the plant's servos pay each cable out by its slack (the robot
+    /// stays straight: a slack cable does not push), then each device's spool is re-zeroed so
+    /// that its encoder reads `power_up.encoder_turns` there. The devices' time still starts
+    /// at 0 ([`SimRig::time`]); the plant's own clock ([`SimRig::plant`]) is
+    /// 2 s ahead.
+    ///
+    /// # Errors
+    /// [`RigError::Config`] for an invalid power-up, fewer than four servos, or a rig whose
+    /// time has already started.
+    pub fn power_up(&mut self, power_up: &PowerUp) -> Result<(), RigError> {
+        power_up.validate()?;
+        if self.servos.len() != 4 {
+            return Err(RigError::Config(format!(
+                "power-up needs the four servos attached ({} are)",
+                self.servos.len()
+            )));
+        }
+        if self.plant.time() > 0.0 {
+            return Err(RigError::Config(
+                "power-up after the simulation started".into(),
+            ));
+        }
+        let steps = libm::ceil(POWER_UP_TIME / crate::select::DEVICE_STEP);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        for _ in 0..steps as u32 {
+            self.plant
+                .advance_cable_targets(power_up.slack_cm, POWER_UP_TIME / steps);
+            self.follow_play();
+        }
+        self.time_origin = self.plant.time();
+        self.published_imu = 0.0;
+        let encoders = self.plant.encoder_readings();
+        for (i, servo) in self.servos.iter_mut().enumerate() {
+            let unzeroed = Spool {
+                zero: 0.0,
+                ..servo.spool
+            };
+            servo.spool.zero = power_up.encoder_turns[i] - unzeroed.turns(encoders[i]);
+            servo
+                .device
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .set_feedback(servo.spool.turns(encoders[i]), 0.0, 0.0);
+        }
+        Ok(())
+    }
+
+    /// The driven ends follow the spools through the play band (one substep at a time, as the
+    /// plant does).
+    fn follow_play(&mut self) {
+        let half = 0.5 * self.plant.config().cable.backlash;
+        let spools = self.plant.servo_positions();
+        for i in 0..4 {
+            self.driven[i] = play(self.driven[i], spools[i], half);
+        }
+    }
+
+    /// Each cable's tension, N (zeros without [`set_mechanics`](Self::set_mechanics)).
+    #[must_use]
+    pub fn tensions(&self) -> [f64; 4] {
+        self.currents
+            .as_ref()
+            .map_or([0.0; 4], |c| c.mechanics().tensions(&self.driven))
+    }
+
+    /// The currents the drives last reported to their device models, A.
+    #[must_use]
+    pub fn currents(&self) -> [f64; 4] {
+        self.last_currents
+    }
+
+    /// Each cable's driven end, cm paid out from its length taut at the straight pose.
+    #[must_use]
+    pub fn driven(&self) -> [f64; 4] {
+        self.driven
     }
 
     /// Attaches a servo driving the next cable (1 to 4, in order) through `spool`; returns
@@ -256,10 +368,10 @@ impl SimRig {
         &self.plant
     }
 
-    /// Simulated time, s.
+    /// Simulated time since the devices came up, s.
     #[must_use]
     pub fn time(&self) -> f64 {
-        self.plant.time()
+        self.plant.time() - self.time_origin
     }
 
     /// A clock that reads this rig's simulated time from any thread (for a host in lockstep).
@@ -284,19 +396,25 @@ impl SimRig {
                 .map_or(encoders[i], |turns| servo.spool.cable(turns));
         }
         self.plant.advance_cable_targets(targets, dt);
+        self.follow_play();
         let encoders = self.plant.encoder_readings();
         let speeds = self.plant.servo_speeds();
+        let tensions = self.tensions();
         for (i, servo) in self.servos.iter().enumerate() {
             let turns = servo.spool.turns(encoders[i]);
             let speed = servo.spool.motor_speed(speeds[i]);
+            let current = self.currents.as_mut().map_or(0.0, |c| {
+                c.read(i, tensions[i], servo.spool.direction, speed)
+            });
+            self.last_currents[i] = current;
             servo
                 .device
                 .lock()
                 .unwrap_or_else(PoisonError::into_inner)
-                .set_feedback(turns, speed, 0.0);
+                .set_feedback(turns, speed, current);
         }
         if let (Some(imu), Some(sample)) = (&self.imu, self.plant.imu_sample()) {
-            let time = self.plant.imu_time();
+            let time = self.plant.imu_time() - self.time_origin;
             if time > self.published_imu {
                 self.published_imu = time;
                 imu.lock()
@@ -304,7 +422,7 @@ impl SimRig {
                     .set_sample(time, sample);
             }
         }
-        let now = self.plant.time();
+        let now = self.time();
         self.clock.store(now.to_bits(), Ordering::Release);
         self.bus.tick(now);
         if !self.imu_bus.same_bus(&self.bus) {

@@ -11,12 +11,16 @@
 //!   `host_node << 16 | consumer_time_ms`; a drive without 0x1016 is noted, not refused); mode
 //!   0x6060 = 1 and the optional profile velocity and acceleration; the optional objects probed
 //!   once (0x6075 rated current when not configured, 0x606C velocity actual, 0x6078 current
-//!   actual: an SDO abort means absent, and reads skip them); 0x6061 = 1; NMT start; then the
+//!   actual, 0x6077 torque actual: an SDO abort means absent, and reads skip them); 0x6061 = 1;
+//!   NMT start; then the
 //!   state machine walked from wherever it is to OPERATION ENABLED (fault reset 0x00 → 0x80,
 //!   then 0x06 → 0x07 → 0x0F), each step checked in 0x6041. A transfer that times out is sent
 //!   again up to [`Cia402Config::enable_retries`] times.
 //! - Read: 0x6041, 0x6064, 0x606C (if present; else the speed is the change of position since
-//!   the last read), 0x6078 (if present and the rated current known). A drive in FAULT is a
+//!   the last read), then the load: 0x6077 torque actual where the drive has it (the reading's
+//!   `torque`, and as `current` the torque-producing current it stands for, with the rated
+//!   current), else 0x6078 current actual (if present and the rated current known). A drive in
+//!   FAULT is a
 //!   [`RigError::Emergency`] with 0x603F and 0x1001 where it has them.
 //! - Target: checks OPERATION ENABLED, writes 0x607A, raises controlword bit 4 (and bit 5 if
 //!   configured), waits for statusword bit 12, lowers bit 4.
@@ -120,6 +124,7 @@ enum Slot {
     Position,
     Velocity,
     Current,
+    Torque,
     DeviceType,
     RatedCurrent,
     ErrorCode,
@@ -130,6 +135,8 @@ enum Slot {
     HasVelocity,
     /// 0x6078 probed at enable.
     HasCurrent,
+    /// 0x6077 probed at enable.
+    HasTorque,
     /// 0x1016 written at enable.
     HasConsumer,
 }
@@ -264,6 +271,7 @@ struct Scratch {
     position: Option<i32>,
     velocity: Option<i32>,
     current: Option<i16>,
+    torque: Option<i16>,
     device_type: Option<u32>,
     error_code: Option<u16>,
     error_register: Option<u8>,
@@ -311,6 +319,8 @@ pub struct Cia402Drive {
     rated_current_ma: Option<u32>,
     has_velocity: bool,
     has_current: bool,
+    /// Torque actual 0x6077, as probed at enable (not read before).
+    has_torque: bool,
     has_consumer: Option<bool>,
     notes: Vec<String>,
     nmt_state: Option<NmtState>,
@@ -353,6 +363,7 @@ impl Cia402Drive {
             rated_current_ma: config.rated_current_ma,
             has_velocity: true,
             has_current: true,
+            has_torque: false,
             has_consumer: None,
             notes: Vec::new(),
             nmt_state: None,
@@ -411,6 +422,13 @@ impl Cia402Drive {
     #[must_use]
     pub fn has_velocity(&self) -> bool {
         self.has_velocity
+    }
+
+    /// Whether the drive has torque actual value 0x6077 (as probed at enable; false before):
+    /// its reads then report the torque, and the current from it.
+    #[must_use]
+    pub fn has_torque(&self) -> bool {
+        self.has_torque
     }
 
     /// Whether the drive has a heartbeat consumer 0x1016 (`None` before enable).
@@ -632,7 +650,13 @@ impl Cia402Drive {
                         OnReply::Probe(Slot::Velocity),
                     ));
                 }
-                if self.has_current && self.rated_current_ma.is_some() {
+                // The load: torque actual where the drive has it, else current actual.
+                if self.has_torque {
+                    steps.push(Self::upload(
+                        object::TORQUE_ACTUAL,
+                        OnReply::Probe(Slot::Torque),
+                    ));
+                } else if self.has_current && self.rated_current_ma.is_some() {
                     steps.push(Self::upload(
                         object::CURRENT_ACTUAL,
                         OnReply::Probe(Slot::Current),
@@ -948,6 +972,10 @@ impl Cia402Drive {
                     object::CURRENT_ACTUAL,
                     OnReply::Probe(Slot::HasCurrent),
                 ));
+                probes.push(Self::upload(
+                    object::TORQUE_ACTUAL,
+                    OnReply::Probe(Slot::HasTorque),
+                ));
                 self.push_front(&probes)?;
             }
             Branch::MarkConfigured => self.configured = true,
@@ -1163,15 +1191,19 @@ impl Cia402Drive {
                     (None, _) => 0.0,
                 };
                 self.last_read = Some((now, position));
-                let current = match (self.rated_current_ma, s.current) {
+                // 0x6077 and 0x6078 are both per-mille of a rated value (torque 0x6076, current
+                // 0x6075): per-unit torque is per-unit torque-producing current.
+                let current = match (self.rated_current_ma, s.torque.or(s.current)) {
                     (Some(rated), Some(pm)) => Some(current_amps(pm, rated)),
                     _ => None,
                 };
+                let torque = s.torque.map(|pm| f64::from(pm) / 1000.0);
                 let state = s.sw.and_then(DriveState::from_statusword);
                 self.reading = ServoReading {
                     position: self.scaling.position_turns(position),
                     speed,
                     current,
+                    torque,
                     enabled: state == Some(DriveState::OperationEnabled),
                     alarms: u32::from(self.alarms),
                 };
@@ -1373,6 +1405,8 @@ impl Cia402Drive {
                 let note = missing("current actual value 0x6078: no current reported");
                 self.notes.push(note);
             }
+            // Common (drives that measure only current): 0x6078 stands in, without a note.
+            Slot::HasTorque | Slot::Torque => self.has_torque = false,
             Slot::HasConsumer => {
                 self.has_consumer = Some(false);
                 let note = missing(
@@ -1388,7 +1422,12 @@ impl Cia402Drive {
 
     fn width(slot: Slot) -> Option<usize> {
         match slot {
-            Slot::Statusword | Slot::ErrorCode | Slot::Current | Slot::HasCurrent => Some(2),
+            Slot::Statusword
+            | Slot::ErrorCode
+            | Slot::Current
+            | Slot::HasCurrent
+            | Slot::Torque
+            | Slot::HasTorque => Some(2),
             Slot::Position
             | Slot::Velocity
             | Slot::DeviceType
@@ -1423,6 +1462,7 @@ impl Cia402Drive {
             Slot::Position => s.position = value.to_i32(),
             Slot::Velocity => s.velocity = value.to_i32(),
             Slot::Current => s.current = value.to_i16(),
+            Slot::Torque => s.torque = value.to_i16(),
             Slot::DeviceType => s.device_type = value.to_u32(),
             Slot::ErrorCode => s.error_code = value.to_u16(),
             Slot::ErrorRegister => s.error_register = value.to_u8(),
@@ -1432,6 +1472,7 @@ impl Cia402Drive {
             }
             Slot::HasVelocity => self.has_velocity = true,
             Slot::HasCurrent => self.has_current = true,
+            Slot::HasTorque => self.has_torque = true,
             Slot::HasConsumer => {}
         }
         if slot == Slot::Statusword {

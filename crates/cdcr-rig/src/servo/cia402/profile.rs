@@ -41,7 +41,8 @@ pub mod object {
     pub const VELOCITY_ACTUAL: u16 = 0x606C;
     /// Motor rated current (u32, mA, RW).
     pub const MOTOR_RATED_CURRENT: u16 = 0x6075;
-    /// Torque actual value (i16, per-mille of rated torque, RO). Not used by the driver.
+    /// Torque actual value (i16, per-mille of rated torque 0x6076, RO): the load the driver reads
+    /// where the drive has it (else 0x6078).
     pub const TORQUE_ACTUAL: u16 = 0x6077;
     /// Current actual value (i16, per-mille of rated current, RO).
     pub const CURRENT_ACTUAL: u16 = 0x6078;

@@ -603,6 +603,7 @@ impl ScaDrive {
                     position,
                     speed,
                     current: Some(current),
+                    torque: None,
                     enabled: self.enabled,
                     alarms: u32::from(self.alarms.0),
                 });
