@@ -3,6 +3,7 @@
 //! | solver | module | the paper's controller |
 //! |---|---|---|
 //! | exact interior-point QP ([`clarabel`]) | [`qp`] | MPC |
+//! | exact dense dual active-set QP (Goldfarb–Idnani), for small problems | [`active_set`] | MPC (`method = active_set`, `auto`) |
 //! | global-best PSO, Clerc constriction | [`pso`] | PSO-MPC |
 //! | quantum-behaved PSO (eqs 26–28) | [`qpso`] | QPSO-MPC |
 //!
@@ -12,6 +13,7 @@
 //! solver does; rows that are not box bounds (control bounds beyond the first step) enter as
 //! penalties.
 
+pub mod active_set;
 pub mod pso;
 pub mod qp;
 pub mod qpso;
@@ -23,8 +25,9 @@ use serde::{Deserialize, Serialize};
 use crate::cost::QpProblem;
 use crate::error::CoreError;
 
+pub use active_set::{ActiveSetFailure, ActiveSetSolver};
 pub use pso::{PsoSettings, PsoSolver};
-pub use qp::{QpFallback, QpSettings, QpSolver};
+pub use qp::{QpFallback, QpMethod, QpSettings, QpSolver, QpStats};
 pub use qpso::{QpsoSettings, QpsoSolver};
 pub use swarm::{SwarmObserver, SwarmSettings, SwarmTrace};
 

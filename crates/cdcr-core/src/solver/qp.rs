@@ -1,13 +1,20 @@
-//! The exact solver of the step's QP (the paper's conventional MPC), by the Clarabel
-//! interior-point solver.
+//! The exact solver of the step's QP (the paper's conventional MPC): the Clarabel interior-point
+//! solver, or the dense dual active-set method of [`super::active_set`] for small problems, as
+//! [`QpSettings::method`] chooses.
 //!
-//! Variables `z = [ΔW; ε]`; Clarabel minimises `½·zᵀ·P·z + qᵀ·z` subject to `A·z + s = b`,
-//! `s ≥ 0`, so `P = 2·diag(H, ρ)`, `q = [L; 0]`, and every constraint is a row `a·z ≤ b`:
-//! the box on `ΔW`, `ε ≥ 0`, the finite sides of the hard rows, and the finite sides of the soft
-//! rows widened by `ε`. Nothing is dropped. The sparsity pattern depends only on the horizon and
-//! on which bounds are finite, so one Clarabel instance is kept and only its data is rewritten
-//! from step to step (no new symbolic factorisation); equilibration is off so that the result of a
-//! solve does not depend on the problems solved before it.
+//! Clarabel: variables `z = [ΔW; ε]`; Clarabel minimises `½·zᵀ·P·z + qᵀ·z` subject to
+//! `A·z + s = b`, `s ≥ 0`, so `P = 2·diag(H, ρ)`, `q = [L; 0]`, and every constraint is a row
+//! `a·z ≤ b`: the box on `ΔW`, `ε ≥ 0`, the finite sides of the hard rows, and the finite sides of
+//! the soft rows widened by `ε`. Nothing is dropped. The sparsity pattern depends only on the
+//! horizon and on which bounds are finite, so one Clarabel instance is kept and only its data is
+//! rewritten from step to step (no new symbolic factorisation); equilibration is off so that the
+//! result of a solve does not depend on the problems solved before it.
+//!
+//! The active-set method solves the same problem (the same rows, the same `z`) exactly, warm
+//! started from the previous step's active set, within
+//! [`QpSettings::active_set_iterations`]; if it fails (the budget spent, an infeasible or
+//! numerically indefinite problem) the step goes to Clarabel, and if Clarabel fails too, to
+//! [`QpSettings::fallback`]. [`QpSolver::stats`] counts each path.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -18,7 +25,51 @@ use serde::{Deserialize, Serialize};
 use crate::cost::{QpProblem, check_range};
 use crate::error::CoreError;
 
+use super::active_set::{ActiveSetFailure, ActiveSetReport, ActiveSetSolver, DEFAULT_ITERATIONS};
 use super::{Solution, Solver};
+
+/// Which method solves the step's QP.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QpMethod {
+    /// Clarabel's interior-point method for every step. The default.
+    #[default]
+    InteriorPoint,
+    /// The dense dual active-set method ([`super::active_set`]) for every step, Clarabel for a
+    /// step it fails.
+    ActiveSet,
+    /// The active-set method for problems of at most [`AUTO_ACTIVE_SET_MAX_DIM`] increments
+    /// (`2·Md` in moves), Clarabel for larger ones.
+    Auto,
+}
+
+/// The largest number of increments `n = 2·Md` (moves) for which [`QpMethod::Auto`] takes the
+/// active-set method: a dense method's work grows as `n²` per constraint scan and `n³` in
+/// all, Clarabel's sparse factorisation less steeply. At `Mq = 20` the active-set method is still
+/// faster at `n = 40` (`Md = 20`).
+pub const AUTO_ACTIVE_SET_MAX_DIM: usize = 40;
+
+impl QpMethod {
+    /// Its name in configurations: `interior_point`, `active_set` or `auto`.
+    #[must_use]
+    pub const fn name(self) -> &'static str {
+        match self {
+            QpMethod::InteriorPoint => "interior_point",
+            QpMethod::ActiveSet => "active_set",
+            QpMethod::Auto => "auto",
+        }
+    }
+
+    /// Whether a problem of `dim` increments goes to the active-set method first.
+    #[must_use]
+    pub const fn uses_active_set(self, dim: usize) -> bool {
+        match self {
+            QpMethod::InteriorPoint => false,
+            QpMethod::ActiveSet => true,
+            QpMethod::Auto => dim <= AUTO_ACTIVE_SET_MAX_DIM,
+        }
+    }
+}
 
 /// What the exact solver returns when Clarabel stops short of an optimum (for example
 /// `InsufficientProgress` with near-hard state bounds, `ρ = 1e9`): the run goes on, and the step
@@ -61,6 +112,11 @@ pub struct QpSettings {
     pub iterative_refinement: bool,
     /// What a failed solve returns (the run never aborts on one).
     pub fallback: QpFallback,
+    /// Which method solves the QP: `interior_point` (the default), `active_set` or `auto`.
+    pub method: QpMethod,
+    /// Most iterations (constraints added or dropped) of the active-set method before it hands
+    /// the step to Clarabel.
+    pub active_set_iterations: u32,
 }
 
 impl Default for QpSettings {
@@ -70,12 +126,15 @@ impl Default for QpSettings {
             max_iterations: 100,
             iterative_refinement: false,
             fallback: QpFallback::BestPoint,
+            method: QpMethod::InteriorPoint,
+            active_set_iterations: DEFAULT_ITERATIONS,
         }
     }
 }
 
 impl QpSettings {
-    /// Checks `1e-14 ≤ tolerance ≤ 1e-2` and `1 ≤ max_iterations ≤ 1000`.
+    /// Checks `1e-14 ≤ tolerance ≤ 1e-2`, `1 ≤ max_iterations ≤ 1000` and
+    /// `1 ≤ active_set_iterations ≤ 10000`.
     ///
     /// # Errors
     /// [`CoreError::InvalidParameter`] naming the setting.
@@ -86,7 +145,32 @@ impl QpSettings {
             f64::from(self.max_iterations),
             1.0,
             1000.0,
+        )?;
+        check_range(
+            "qp.active_set_iterations",
+            f64::from(self.active_set_iterations),
+            1.0,
+            10_000.0,
         )
+    }
+
+    /// A short description for headers: `interior point`, or the method and its budget
+    /// (`active set (≤ 100 iterations), then interior point`).
+    #[must_use]
+    pub fn describe(&self) -> String {
+        let then = "then interior point";
+        match self.method {
+            QpMethod::InteriorPoint => "interior point".to_owned(),
+            QpMethod::ActiveSet => format!(
+                "active set (≤ {} iterations), {then}",
+                self.active_set_iterations
+            ),
+            QpMethod::Auto => format!(
+                "auto: active set (≤ {} iterations) up to {AUTO_ACTIVE_SET_MAX_DIM} increments, \
+                 {then}",
+                self.active_set_iterations
+            ),
+        }
     }
 
     fn clarabel(&self) -> DefaultSettings<f64> {
@@ -261,12 +345,29 @@ impl ConicForm {
     }
 }
 
+/// How often each path of the exact solver was taken, since it was built.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct QpStats {
+    /// Steps the active-set method solved.
+    pub active_set: u64,
+    /// Steps the active-set method failed and handed to Clarabel.
+    pub active_set_failures: u64,
+    /// Steps Clarabel solved (its own and those handed to it).
+    pub interior_point: u64,
+    /// Steps Clarabel failed too: [`QpSettings::fallback`] applied ([`Solution::fallback`]).
+    pub fallbacks: u64,
+    /// The last active-set failure.
+    pub last_failure: Option<ActiveSetFailure>,
+}
+
 /// The exact QP solver.
 pub struct QpSolver {
     settings: QpSettings,
     form: ConicForm,
     /// The Clarabel instance and the pattern (`A`'s and `P`'s columns and rows) it was built for.
     cached: Option<Cached>,
+    active_set: ActiveSetSolver,
+    stats: QpStats,
 }
 
 /// A Clarabel instance and the sparsity pattern (`A`'s column pointers and row indices, row
@@ -282,6 +383,7 @@ impl core::fmt::Debug for QpSolver {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("QpSolver")
             .field("settings", &self.settings)
+            .field("stats", &self.stats)
             .finish_non_exhaustive()
     }
 }
@@ -294,6 +396,44 @@ impl QpSolver {
             settings,
             form: ConicForm::default(),
             cached: None,
+            active_set: ActiveSetSolver::new(settings.active_set_iterations),
+            stats: QpStats::default(),
+        }
+    }
+
+    /// The settings.
+    #[must_use]
+    pub fn settings(&self) -> &QpSettings {
+        &self.settings
+    }
+
+    /// How often each path was taken.
+    #[must_use]
+    pub fn stats(&self) -> &QpStats {
+        &self.stats
+    }
+
+    /// The active-set solver: its last point and active set with their multipliers.
+    #[must_use]
+    pub fn active_set(&self) -> &ActiveSetSolver {
+        &self.active_set
+    }
+
+    /// The solution of the active-set method's optimum (its increments snapped onto the box,
+    /// which they meet to rounding).
+    fn active_set_solution(&self, problem: &QpProblem, report: ActiveSetReport) -> Solution {
+        let increments: Vec<f64> = self.active_set.point()[..problem.dim]
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v.clamp(problem.lower[i], problem.upper[i]))
+            .collect();
+        Solution {
+            cost: problem.cost(&increments),
+            slack: problem.minimal_slack(&increments),
+            increments,
+            iterations: report.iterations,
+            evaluations: report.iterations,
+            fallback: false,
         }
     }
 
@@ -356,12 +496,33 @@ impl Solver for QpSolver {
         "qp"
     }
 
+    /// Solves by the configured [`QpMethod`]; `warm_start` is not used (the active-set method
+    /// starts from its own last active set).
     fn solve(
         &mut self,
         problem: &QpProblem,
         _warm_start: Option<&[f64]>,
     ) -> Result<Solution, CoreError> {
         problem.validate()?;
+        if self.settings.method.uses_active_set(problem.dim) {
+            match self.active_set.solve_valid(problem) {
+                Ok(report) => {
+                    self.stats.active_set += 1;
+                    return Ok(self.active_set_solution(problem, report));
+                }
+                Err(failure) => {
+                    self.stats.active_set_failures += 1;
+                    self.stats.last_failure = Some(failure);
+                }
+            }
+        }
+        self.solve_interior_point(problem)
+    }
+}
+
+impl QpSolver {
+    /// The Clarabel path, then the fallback policy if Clarabel fails.
+    fn solve_interior_point(&mut self, problem: &QpProblem) -> Result<Solution, CoreError> {
         self.form.build(problem);
         let solver = self.solver_for_current_form()?;
         solver.solve();
@@ -390,6 +551,11 @@ impl Solver for QpSolver {
                 true,
             ),
         };
+        if fallback {
+            self.stats.fallbacks += 1;
+        } else {
+            self.stats.interior_point += 1;
+        }
         let slack = problem.minimal_slack(&increments);
         Ok(Solution {
             cost: problem.cost(&increments),
@@ -492,6 +658,114 @@ mod tests {
                 "increment {i} = {v} outside the box"
             );
         }
+    }
+
+    fn with_method(method: QpMethod, active_set_iterations: u32) -> QpSettings {
+        QpSettings {
+            method,
+            active_set_iterations,
+            ..QpSettings::default()
+        }
+    }
+
+    #[test]
+    fn the_active_set_method_finds_clarabels_optimum_and_counts_its_path() {
+        let mut exact = QpSolver::new(with_method(QpMethod::ActiveSet, 100));
+        let s = exact.solve(&problem(), None).unwrap();
+        assert!(!s.fallback);
+        assert_eq!(
+            s.increments,
+            vec![0.25, -0.25],
+            "the active row is met exactly"
+        );
+        let tight = QpSettings {
+            tolerance: 1e-12,
+            ..QpSettings::default()
+        };
+        let ip = QpSolver::new(tight).solve(&problem(), None).unwrap();
+        assert!(
+            (s.cost - ip.cost).abs() <= 1e-9 * ip.cost.abs(),
+            "{s:?} {ip:?}"
+        );
+        let stats = exact.stats();
+        assert_eq!((stats.active_set, stats.interior_point), (1, 0));
+        // Auto takes it too (2 increments); interior_point never does.
+        let mut auto = QpSolver::new(with_method(QpMethod::Auto, 100));
+        auto.solve(&problem(), None).unwrap();
+        assert_eq!(auto.stats().active_set, 1);
+        assert!(!QpMethod::InteriorPoint.uses_active_set(2));
+        assert!(!QpMethod::Auto.uses_active_set(AUTO_ACTIVE_SET_MAX_DIM + 1));
+    }
+
+    #[test]
+    fn a_failed_active_set_solve_goes_to_clarabel_then_to_the_fallback() {
+        // The optimum at a corner of the box takes two iterations (two bounds added): a
+        // budget of one fails.
+        let mut p = problem();
+        p.upper = vec![0.1, -0.5];
+        let mut exact = QpSolver::new(with_method(QpMethod::ActiveSet, 1));
+        let s = exact.solve(&p, None).unwrap();
+        assert!(!s.fallback, "Clarabel solved it");
+        let ip = QpSolver::new(QpSettings::default())
+            .solve(&p, None)
+            .unwrap();
+        assert_eq!(s, ip, "the step is Clarabel's, bit for bit");
+        let stats = exact.stats();
+        assert_eq!(
+            (
+                stats.active_set,
+                stats.active_set_failures,
+                stats.interior_point
+            ),
+            (0, 1, 1)
+        );
+        assert!(matches!(
+            stats.last_failure,
+            Some(ActiveSetFailure::IterationLimit { iterations: 1 })
+        ));
+        // Infeasible hard rows: the active-set method says so, Clarabel fails, hold applies.
+        let mut p = problem();
+        p.hard = LinearRows {
+            coefficients: vec![1.0, 0.0, 1.0, 0.0],
+            lower: vec![f64::NEG_INFINITY, 0.5],
+            upper: vec![0.25, f64::INFINITY],
+        };
+        let mut exact = QpSolver::new(QpSettings {
+            fallback: QpFallback::Hold,
+            ..with_method(QpMethod::ActiveSet, 100)
+        });
+        let s = exact.solve(&p, None).unwrap();
+        assert!(s.fallback);
+        assert_eq!(s.increments, vec![0.0, 0.0]);
+        let stats = exact.stats();
+        assert_eq!((stats.active_set_failures, stats.fallbacks), (1, 1));
+        assert!(matches!(
+            stats.last_failure,
+            Some(ActiveSetFailure::Infeasible { .. })
+        ));
+    }
+
+    #[test]
+    fn the_method_is_read_from_the_configuration_and_absent_means_interior_point() {
+        let old: QpSettings = serde_json::from_str(r#"{"fallback": "hold"}"#).unwrap();
+        assert_eq!(old.method, QpMethod::InteriorPoint);
+        assert_eq!(old.active_set_iterations, DEFAULT_ITERATIONS);
+        for method in [QpMethod::InteriorPoint, QpMethod::ActiveSet, QpMethod::Auto] {
+            let text = format!(r#"{{"method": "{}"}}"#, method.name());
+            let read: QpSettings = serde_json::from_str(&text).unwrap();
+            assert_eq!(read.method, method);
+            let back: QpSettings =
+                serde_json::from_str(&serde_json::to_string(&read).unwrap()).unwrap();
+            assert_eq!(back, read);
+        }
+        assert!(serde_json::from_str::<QpSettings>(r#"{"method": "simplex"}"#).is_err());
+        assert!(serde_json::from_str::<QpSettings>(r#"{"methods": "auto"}"#).is_err());
+        assert!(with_method(QpMethod::ActiveSet, 0).validate().is_err());
+        assert_eq!(QpSettings::default().describe(), "interior point");
+        assert_eq!(
+            with_method(QpMethod::ActiveSet, 100).describe(),
+            "active set (≤ 100 iterations), then interior point"
+        );
     }
 
     #[test]
