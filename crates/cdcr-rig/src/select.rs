@@ -689,6 +689,28 @@ fn hardware_rig(
 /// # Errors
 /// [`RigError::Config`] for a bad spec or configuration; [`RigError::Bus`] if an interface or
 /// host cannot be opened.
+///
+/// ```
+/// use cdcr_rig::select::{RigConfig, open};
+///
+/// // The simulated rig: SCA servos and an MTi on virtual buses, behind the real drivers.
+/// let mut rig = open("sim", &RigConfig::default()).unwrap();
+/// assert!(rig.zero_known(), "the simulation knows where its cables are");
+/// rig.enable().unwrap();
+/// // Bend a little (θ̇ = 0.2 rad/s) for a few periods of 20 ms, then hold and stop.
+/// for _ in 0..5 {
+///     rig.apply([0.2, 0.0], 0.02).unwrap();
+/// }
+/// let sample = rig.sample().unwrap();
+/// assert!(sample.estimate[3] >= 0.0 && sample.servos.iter().all(|s| s.enabled));
+/// rig.stop().unwrap();
+///
+/// // One that comes up as a real rig with relative encoders does: commission it first.
+/// let slack = open("sim:commissioning", &RigConfig::default()).unwrap();
+/// assert!(!slack.zero_known());
+/// // And a spec this crate does not know.
+/// assert!(open("robot", &RigConfig::default()).is_err());
+/// ```
 pub fn open(spec: &str, config: &RigConfig) -> Result<Box<dyn Rig>, RigError> {
     config.validate()?;
     let timeout = Duration::from_millis(config.connect_timeout_ms);
