@@ -242,3 +242,82 @@ async fn a_stop_during_commissioning_disables_every_drive_and_latches_the_estop(
         .expect_error(json!({"type": "commission"}), ErrorCode::NotOperator)
         .await;
 }
+
+#[tokio::test]
+async fn an_estop_or_a_lost_operator_during_commissioning_stops_every_drive() {
+    let (bridge, _path) = slack_rig().await;
+    let mut operator = bridge.client().await;
+    operator.hello().await;
+    operator.acquire().await;
+    operator.keep_alive(true);
+    let mut viewer = bridge.client().await;
+    viewer.hello().await;
+
+    // A viewer's e-stop in the middle of the take-up gets through.
+    operator.expect_ack(json!({"type": "commission"})).await;
+    operator
+        .event(Duration::from_secs(30), |e| match e {
+            Event::Commission { progress } if progress["stage"] == "take_up" => Some(()),
+            _ => None,
+        })
+        .await
+        .expect("the take-up");
+    let sent = Instant::now();
+    viewer.expect_ack(json!({"type": "estop"})).await;
+    let latency = operator
+        .event(Duration::from_secs(2), |e| match e {
+            Event::Estop { latency_us, .. } => Some(*latency_us),
+            _ => None,
+        })
+        .await
+        .expect("the e-stop event");
+    let t = operator
+        .telemetry_until(Duration::from_secs(2), |t| {
+            t.mode == Mode::Estopped && t.servos.iter().all(|s| !s.enabled)
+        })
+        .await
+        .expect("every drive disabled");
+    println!(
+        "e-stop during commissioning: actuators off in {latency:.0} µs in the loop, every drive \
+         reported disabled {:.0} ms after the command was sent; zero_known {:?}",
+        sent.elapsed().as_secs_f64() * 1e3,
+        t.zero_known
+    );
+    assert_eq!(t.zero_known, Some(false));
+
+    // The operator falls silent in the middle: the heartbeat's timeout ends it the same way.
+    operator.expect_ack(json!({"type": "reset_estop"})).await;
+    operator.expect_ack(json!({"type": "commission"})).await;
+    operator
+        .event(Duration::from_secs(30), |e| match e {
+            Event::Commission { progress } if progress["stage"] == "take_up" => Some(()),
+            _ => None,
+        })
+        .await
+        .expect("the take-up again");
+    operator.keep_alive(false);
+    let silent = Instant::now();
+    let failed = viewer
+        .event(Duration::from_secs(3), |e| match e {
+            // (The viewer still holds the first commissioning's end, the e-stop's.)
+            Event::CommissionFailed { code, reason } if reason.contains("heartbeat_timeout") => {
+                Some((code.clone(), reason.clone()))
+            }
+            _ => None,
+        })
+        .await
+        .expect("commissioning to end without its operator");
+    let t = viewer
+        .telemetry_until(Duration::from_secs(2), |t| {
+            t.estop_latched && t.servos.iter().all(|s| !s.enabled)
+        })
+        .await
+        .expect("every drive disabled");
+    println!(
+        "operator silent: {failed:?} after {:.0} ms; e-stop reason {:?}",
+        silent.elapsed().as_secs_f64() * 1e3,
+        t.estop_reason
+    );
+    assert_eq!(failed.0, "cancelled");
+    assert!(failed.1.contains("heartbeat_timeout"), "{failed:?}");
+}
