@@ -1427,22 +1427,35 @@ async fn write_loop(
     let _ = sink.close().await;
 }
 
+/// Publishes the control loop's snapshots at most `telemetry_hz` times a second.
+///
+/// Driven by the snapshots themselves, not by a clock of its own: a second 50 Hz clock beside
+/// the loop's 50 Hz ticks aliases with it (a tick that sees two snapshots, the next none), and
+/// on a busy machine that cost a fifth of the messages. A token bucket instead: credit accrues
+/// at `telemetry_hz` (up to 1.5 messages, which absorbs half a period of jitter), and a fresh
+/// snapshot goes out when there is a whole message of credit. A loop faster than the rate is
+/// decimated evenly; a loop that stalls publishes nothing.
 async fn publish_telemetry(hub: Arc<Hub>, mut snapshots: watch::Receiver<Arc<Telemetry>>) {
-    let mut interval = tokio::time::interval(Duration::from_secs_f64(1.0 / hub.telemetry_hz));
-    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    const BURST: f64 = 1.5;
     let mut shutdown = hub.shutdown.clone();
     let mut seq = 0;
+    let mut credit = 1.0;
+    let mut credited = Instant::now();
     loop {
         tokio::select! {
-            _ = interval.tick() => {}
+            changed = snapshots.changed() => if changed.is_err() { break },
             () = shutting_down(&mut shutdown) => break,
         }
-        match snapshots.has_changed() {
-            Ok(true) => {}
-            Ok(false) => continue,
-            Err(_) => break,
-        }
+        // Seen, published or not (else `changed` returns at once again).
         let snapshot = Arc::clone(&snapshots.borrow_and_update());
+        let now = Instant::now();
+        credit =
+            (credit + now.duration_since(credited).as_secs_f64() * hub.telemetry_hz).min(BURST);
+        credited = now;
+        if credit < 1.0 - 1e-6 {
+            continue;
+        }
+        credit -= 1.0;
         if hub.telemetry.receiver_count() == 0 {
             continue;
         }
