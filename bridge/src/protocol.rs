@@ -39,8 +39,11 @@ pub struct ClientMessage {
 /// What a client can ask for. Viewers may send [`AcquireLease`](Command::AcquireLease),
 /// [`Heartbeat`](Command::Heartbeat), [`SetTelemetryRate`](Command::SetTelemetryRate) and
 /// [`EStop`](Command::EStop); everything else needs the operator lease.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+///
+/// Read by [`ClientMessage::parse`] (not by serde's `Deserialize`: the parse reads each
+/// message once and keeps a configuration's bytes as they came); written with `Serialize`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
 pub enum Command {
     /// Become the operator. Needs the operator token, here or as the `token` query parameter of
     /// the WebSocket URL; takes the lease over from another operator.
@@ -55,8 +58,9 @@ pub enum Command {
     /// JSON, `version` included). Its `plant` section is the browser's simulation and is not
     /// used by the rig.
     StartExperiment {
-        /// The configuration.
-        config: serde_json::Value,
+        /// The configuration, the bytes it came as (read into the core's `ExperimentConfig`
+        /// once, by the bridge's server; stored in the run log and forwarded as they are).
+        config: ConfigJson,
     },
     /// Move to a joint target at bounded joint rates.
     Jog {
@@ -106,6 +110,65 @@ impl Command {
         "set_telemetry_rate",
     ];
 
+    /// The fields a command of type `kind` may have besides `type` and `id`; `None` for a type
+    /// this protocol does not have.
+    #[must_use]
+    pub fn fields(kind: &str) -> Option<&'static [&'static str]> {
+        Some(match kind {
+            "acquire_lease" => &["token"],
+            "start_experiment" => &["config"],
+            "jog" => &["theta", "alpha"],
+            "set_telemetry_rate" => &["hz"],
+            "release_lease" | "commission" | "stop" | "estop" | "reset_estop" | "heartbeat" => &[],
+            _ => return None,
+        })
+    }
+
+    /// The command of type `kind` from its fields (checked against [`fields`](Self::fields)
+    /// by the caller), each read from the text it came as.
+    fn from_fields(
+        kind: &str,
+        fields: &std::collections::BTreeMap<String, &serde_json::value::RawValue>,
+    ) -> Result<Self, String> {
+        fn read<T: serde::de::DeserializeOwned>(
+            fields: &std::collections::BTreeMap<String, &serde_json::value::RawValue>,
+            name: &str,
+        ) -> Result<Option<T>, String> {
+            fields
+                .get(name)
+                .map(|raw| serde_json::from_str(raw.get()).map_err(|e| format!("{name}: {e}")))
+                .transpose()
+        }
+        let need = |name: &str| format!("missing field `{name}`");
+        Ok(match kind {
+            "acquire_lease" => Command::AcquireLease {
+                token: read::<Option<String>>(fields, "token")?.flatten(),
+            },
+            "release_lease" => Command::ReleaseLease,
+            "start_experiment" => Command::StartExperiment {
+                config: ConfigJson(
+                    fields
+                        .get("config")
+                        .map(|raw| (*raw).to_owned())
+                        .ok_or_else(|| need("config"))?,
+                ),
+            },
+            "jog" => Command::Jog {
+                theta: read(fields, "theta")?.ok_or_else(|| need("theta"))?,
+                alpha: read(fields, "alpha")?.ok_or_else(|| need("alpha"))?,
+            },
+            "commission" => Command::Commission,
+            "stop" => Command::Stop,
+            "estop" => Command::EStop,
+            "reset_estop" => Command::ResetEStop,
+            "heartbeat" => Command::Heartbeat,
+            "set_telemetry_rate" => Command::SetTelemetryRate {
+                hz: read(fields, "hz")?.ok_or_else(|| need("hz"))?,
+            },
+            other => return Err(format!("unknown message type {other:?}")),
+        })
+    }
+
     /// The command's `type`.
     #[must_use]
     pub fn name(&self) -> &'static str {
@@ -133,6 +196,43 @@ impl Command {
                 | Command::SetTelemetryRate { .. }
                 | Command::EStop
         )
+    }
+}
+
+/// A configuration inside a message, kept as the JSON text it came as: the message's parse
+/// finds its extent and checks its syntax, nothing more (the core reads it, once).
+#[derive(Clone, Debug, Serialize)]
+#[serde(transparent)]
+pub struct ConfigJson(Box<serde_json::value::RawValue>);
+
+impl ConfigJson {
+    /// The JSON text, exactly as the client sent it.
+    #[must_use]
+    pub fn get(&self) -> &str {
+        self.0.get()
+    }
+
+    /// Wraps JSON text.
+    ///
+    /// # Errors
+    /// Text that is not one JSON value.
+    pub fn from_text(text: impl Into<String>) -> Result<Self, serde_json::Error> {
+        serde_json::value::RawValue::from_string(text.into()).map(Self)
+    }
+}
+
+/// For clients of this crate reading the bridge's messages (the text comes back written
+/// compactly): serde's tagged enums hand a field over as a parsed value, not as text.
+impl<'de> Deserialize<'de> for ConfigJson {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let value = serde_json::Value::deserialize(d)?;
+        Self::from_text(value.to_string()).map_err(serde::de::Error::custom)
+    }
+}
+
+impl PartialEq for ConfigJson {
+    fn eq(&self, other: &Self) -> bool {
+        self.get() == other.get()
     }
 }
 
@@ -192,54 +292,41 @@ impl ClientMessage {
                 },
             });
         }
-        let value: serde_json::Value = serde_json::from_str(text).map_err(|e| Rejected {
-            id: None,
-            error: ParseError::Malformed(e.to_string()),
-        })?;
-        let serde_json::Value::Object(mut object) = value else {
-            return Err(Rejected {
+        // One pass over the message: its fields, each kept as the text it came as.
+        let mut fields: std::collections::BTreeMap<String, &serde_json::value::RawValue> =
+            serde_json::from_str(text).map_err(|e| Rejected {
                 id: None,
-                error: ParseError::Malformed("a message is a JSON object".into()),
-            });
-        };
-        let id = match object.remove("id") {
-            None | Some(serde_json::Value::Null) => None,
-            Some(serde_json::Value::Number(n)) if n.as_u64().is_some() => n.as_u64(),
-            Some(other) => {
-                return Err(Rejected {
-                    id: None,
-                    error: ParseError::Malformed(format!(
-                        "id must be a non-negative integer, got {other}"
-                    )),
-                });
-            }
+                error: ParseError::Malformed(if e.is_data() {
+                    "a message is a JSON object".into()
+                } else {
+                    e.to_string()
+                }),
+            })?;
+        let id = match fields.remove("id").map(serde_json::value::RawValue::get) {
+            None | Some("null") => None,
+            Some(raw) => Some(raw.parse::<u64>().map_err(|_| Rejected {
+                id: None,
+                error: ParseError::Malformed(format!(
+                    "id must be a non-negative integer, got {raw}"
+                )),
+            })?),
         };
         let reject = |error| Rejected { id, error };
-        let kind = match object.get("type") {
-            Some(serde_json::Value::String(kind)) => kind.clone(),
-            Some(_) => {
-                return Err(reject(ParseError::Malformed(
-                    "type must be a string".into(),
-                )));
-            }
+        let kind: String = match fields.remove("type") {
+            Some(raw) => serde_json::from_str(raw.get())
+                .map_err(|_| reject(ParseError::Malformed("type must be a string".into())))?,
             None => return Err(reject(ParseError::Malformed("no type field".into()))),
         };
-        if !Command::TYPES.contains(&kind.as_str()) {
+        let Some(known) = Command::fields(&kind) else {
             return Err(reject(ParseError::UnknownType(kind)));
-        }
-        let command: Command = serde_json::from_value(serde_json::Value::Object(object.clone()))
-            .map_err(|e| reject(ParseError::Malformed(format!("{kind}: {e}"))))?;
-        // serde ignores extra fields of unit variants even with `deny_unknown_fields`: compare
-        // with what the command's own fields are.
-        if let Ok(serde_json::Value::Object(known)) = serde_json::to_value(&command)
-            && let Some((field, _)) = object
-                .iter()
-                .find(|(field, value)| !value.is_null() && !known.contains_key(*field))
-        {
+        };
+        if let Some(field) = fields.keys().find(|f| !known.contains(&f.as_str())) {
             return Err(reject(ParseError::Malformed(format!(
                 "{kind}: unknown field {field:?}"
             ))));
         }
+        let command = Command::from_fields(&kind, &fields)
+            .map_err(|e| reject(ParseError::Malformed(format!("{kind}: {e}"))))?;
         Ok(Self { id, command })
     }
 }
@@ -612,9 +699,10 @@ pub enum Event {
         period_s: f64,
         /// The configuration it runs (the core's `ExperimentConfig` JSON, as the bridge
         /// accepted it), so that every client can simulate the same experiment beside the rig.
-        /// Added within protocol 1: `null` from a bridge that does not send it.
+        /// Added within protocol 1: `null` from a bridge that does not send it. Sent as the
+        /// bytes the operator's client sent.
         #[serde(default)]
-        config: serde_json::Value,
+        config: Option<ConfigJson>,
     },
     /// A run ended.
     RunFinished {
@@ -759,6 +847,38 @@ mod tests {
         assert_eq!(code(&big), ErrorCode::TooLarge);
         let r = ClientMessage::parse(r#"{"type":"dance","id":9}"#).unwrap_err();
         assert_eq!(r.id, Some(9), "the id is echoed even for an unknown type");
+    }
+
+    #[test]
+    fn a_configuration_is_kept_as_the_text_it_came_as() {
+        let config = r#"{ "version": 2,  "seed": 7 }"#;
+        let m = ClientMessage::parse(&format!(
+            r#"{{"type":"start_experiment","id":3,"config":{config}}}"#
+        ))
+        .unwrap();
+        let Command::StartExperiment { config: json } = &m.command else {
+            panic!("{m:?}");
+        };
+        assert_eq!(json.get(), config, "the bytes, spaces and all");
+        // Written back as it came, inside the message.
+        let written = serde_json::to_string(&m.command).unwrap();
+        assert!(written.contains(config), "{written}");
+        // Fields are checked against the type's own, whatever their value.
+        let code = |s: &str| ClientMessage::parse(s).unwrap_err().error.code();
+        assert_eq!(
+            code(r#"{"type":"start_experiment","config":{},"confg":null}"#),
+            ErrorCode::Malformed
+        );
+        assert_eq!(code(r#"{"type":"start_experiment"}"#), ErrorCode::Malformed);
+        assert_eq!(
+            code(r#"{"type":"start_experiment","config":{"#),
+            ErrorCode::Malformed
+        );
+        assert_eq!(code(r#"{"type":7}"#), ErrorCode::Malformed);
+        assert_eq!(
+            code(r#"{"type":"jog","id":-1,"theta":1,"alpha":0}"#),
+            ErrorCode::Malformed
+        );
     }
 
     #[test]

@@ -1170,7 +1170,8 @@ pub fn run_detail(path: &Path, id: i64) -> Result<Option<RunDetail>, RunLogError
         .pop()
         .map(|(summary, config)| RunDetail {
             summary,
-            // Written by this log from a parsed configuration; unreadable only if edited by hand.
+            // The text the operator's client sent, which the core read; unreadable only if
+            // edited by hand.
             config: serde_json::from_str(&config).unwrap_or(serde_json::Value::Null),
         }))
 }

@@ -22,7 +22,7 @@ use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Router, middleware};
-use cdcr_core::experiment::{ControllerSpec, ExperimentConfig};
+use cdcr_core::experiment::{ConfigError, ControllerSpec, ExperimentConfig};
 use cdcr_rig::rig::Rig;
 use futures_util::{SinkExt, StreamExt};
 use serde::Deserialize;
@@ -478,7 +478,12 @@ impl Hub {
                 | "estop"
                 | "reset_estop"
         );
-        let detail = command_detail(&message.command);
+        // A configuration is read here, once: the audit's detail and the run come from it.
+        let start = match &message.command {
+            Command::StartExperiment { config } => Some(ExperimentConfig::from_json(config.get())),
+            _ => None,
+        };
+        let detail = command_detail(&message.command, start.as_ref());
         // An e-stop while latched is counted by the loop, not audited one by one.
         let repeated_estop = name == "estop" && self.shared.estop_latched.load(Ordering::Acquire);
         let reply = move |outcome: Result<Option<i64>, Refusal>| match outcome {
@@ -506,7 +511,7 @@ impl Hub {
                     );
                 }
             };
-        match self.execute(client, peer, message.command, url_token, rate) {
+        match self.execute(client, peer, message.command, start, url_token, rate) {
             Outcome::Now(outcome) => {
                 audit(self, &outcome, gate);
                 self.send_to(client, &reply(outcome));
@@ -531,6 +536,7 @@ impl Hub {
         client: ClientId,
         peer: SocketAddr,
         command: Command,
+        start: Option<Result<ExperimentConfig, ConfigError>>,
         url_token: Option<&str>,
         rate: &AtomicU64,
     ) -> Outcome {
@@ -613,17 +619,17 @@ impl Hub {
                 }
                 Outcome::Now(Ok(None))
             }
-            Command::StartExperiment { config } => {
-                match ExperimentConfig::from_json(&config.to_string()) {
-                    Ok(config) => {
-                        later(self.send_command(
-                            ControlCommand::Start(Box::new(config)),
-                            Some(generation),
-                        ))
-                    }
-                    Err(e) => Outcome::Now(Err((ErrorCode::InvalidConfig, e.to_string()))),
-                }
-            }
+            Command::StartExperiment { config: json } => match start {
+                Some(Ok(config)) => later(self.send_command(
+                    ControlCommand::Start(Box::new(config), json),
+                    Some(generation),
+                )),
+                Some(Err(e)) => Outcome::Now(Err((ErrorCode::InvalidConfig, e.to_string()))),
+                None => Outcome::Now(Err((
+                    ErrorCode::Internal,
+                    "start_experiment without its configuration read".into(),
+                ))),
+            },
             Command::Jog { theta, alpha } => {
                 later(self.send_command(ControlCommand::Jog { theta, alpha }, Some(generation)))
             }
@@ -1237,19 +1243,21 @@ async fn websocket(
         .on_upgrade(move |socket| connection(hub, socket, query.token, peer))
 }
 
-/// A short description of a command for the audit trail (never a token).
-fn command_detail(command: &Command) -> String {
+/// A short description of a command for the audit trail (never a token); `start` is a
+/// `start_experiment`'s configuration as read.
+fn command_detail(
+    command: &Command,
+    start: Option<&Result<ExperimentConfig, ConfigError>>,
+) -> String {
     match command {
-        Command::StartExperiment { config } => {
-            let task = config
-                .get("task")
-                .and_then(|t| t.get("kind"))
-                .and_then(serde_json::Value::as_str)
-                .unwrap_or("?");
-            let controller = ExperimentConfig::from_json(&config.to_string())
-                .map_or_else(|_| "?".to_owned(), |c| c.controller.name().to_owned());
-            format!("task {task}, controller {controller}")
-        }
+        Command::StartExperiment { .. } => match start {
+            Some(Ok(config)) => format!(
+                "task {}, controller {}",
+                config.task.name(),
+                config.controller.name()
+            ),
+            _ => "task ?, controller ?".into(),
+        },
         Command::Jog { theta, alpha } => format!("theta {theta} rad, alpha {alpha} rad"),
         _ => String::new(),
     }

@@ -29,7 +29,7 @@ fn client_examples_are_commands() {
     for text in &examples {
         let message = ClientMessage::parse(text).unwrap_or_else(|e| panic!("{text}: {e:?}"));
         if let Command::StartExperiment { config } = &message.command {
-            ExperimentConfig::from_json(&config.to_string()).unwrap();
+            ExperimentConfig::from_json(config.get()).unwrap();
         }
         seen.push(message.command.name());
     }

@@ -62,7 +62,7 @@ async fn a_run_on_the_simulated_rig_tracks_as_the_pure_simulation_does() {
         .await
         .expect("the viewer sees the run start");
     assert_eq!(
-        ExperimentConfig::from_json(&told.to_string()).unwrap(),
+        ExperimentConfig::from_json(told.expect("a configuration").get()).unwrap(),
         config
     );
     let live = operator

@@ -147,8 +147,27 @@ test("with the token: take control, run on the rig, measured against predicted",
   assert.equal((await rigState()).role, "operator");
 
   const viewer = await panelPage(); // watching before the run starts
+  // What the page sends, byte for byte: the rig-link worker sends JSON.stringify of what it is
+  // posted (a structured clone keeps the keys' order), so the same stringify here.
+  await page.evaluate(() => {
+    const post = Worker.prototype.postMessage;
+    window.cdcrSent = [];
+    Worker.prototype.postMessage = function (data, ...rest) {
+      if (data?.type === "send") window.cdcrSent.push(JSON.stringify(data.message));
+      return post.call(this, data, ...rest);
+    };
+  });
   await page.click("#rig-run");
   await page.waitForFunction(() => window.cdcrRig.mode === "experiment" && window.cdcrRig.run, null, { timeout: 10_000 });
+  // The start_experiment message, as sent: the bridge's one-parse test (bridge/tests/one_parse.rs)
+  // counts the core's deserialisations of exactly this text. CDCR_UPDATE_FIXTURES=1 rewrites it.
+  const sent = (await page.evaluate(() => window.cdcrSent)).find((m) => JSON.parse(m).type === "start_experiment");
+  assert.ok(sent, "the page sent start_experiment");
+  const captured = sent.replace(/"id":\d+/, '"id":1') + "\n";
+  const fixture = join(repo, "bridge/tests/fixtures/page-start-experiment.json");
+  if (process.env.CDCR_UPDATE_FIXTURES === "1") writeFileSync(fixture, captured);
+  assert.equal(captured, readFileSync(fixture, "utf8"),
+    "the page's start_experiment differs from bridge/tests/fixtures/page-start-experiment.json: rerun with CDCR_UPDATE_FIXTURES=1 and commit it");
   const late = await panelPage(); // joining during the run
   const first = (await rigState()).tip;
   await page.waitForTimeout(1200);

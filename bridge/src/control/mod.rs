@@ -44,7 +44,8 @@ use tokio::sync::{oneshot, watch};
 
 use crate::lease::ClientId;
 use crate::protocol::{
-    ErrorCode, Event, ImuStatus, Mode, RunProgress, ServoStatus, SolverStatus, Telemetry,
+    ConfigJson, ErrorCode, Event, ImuStatus, Mode, RunProgress, ServoStatus, SolverStatus,
+    Telemetry,
 };
 use crate::runlog::{LogEntry, RunLogWriter, SampleRow, unix_now};
 use crate::safety::{SafetyError, SafetyPolicy, Watchdog};
@@ -136,8 +137,9 @@ fn make_realtime(_priority: u8) -> Result<(), String> {
 /// What the loop can be asked to do.
 #[derive(Clone, Debug, PartialEq)]
 pub enum ControlCommand {
-    /// Run an experiment.
-    Start(Box<ExperimentConfig>),
+    /// Run an experiment: the configuration as the core read it, and the JSON text it was read
+    /// from (what the run log stores and `run_started` forwards).
+    Start(Box<ExperimentConfig>, ConfigJson),
     /// Move to `[θ, α]`, rad.
     Jog {
         /// Target bend, rad.
@@ -170,7 +172,7 @@ impl ControlCommand {
     fn is_motion(&self) -> bool {
         matches!(
             self,
-            ControlCommand::Start(_) | ControlCommand::Jog { .. } | ControlCommand::Commission
+            ControlCommand::Start(..) | ControlCommand::Jog { .. } | ControlCommand::Commission
         )
     }
 
@@ -527,6 +529,7 @@ impl RunningExperiment {
 struct PendingStart {
     request: u64,
     config: Box<ExperimentConfig>,
+    json: ConfigJson,
     run: RigRun,
     generation: Option<u64>,
     reply: Option<oneshot::Sender<Result<ControlReply, ControlError>>>,
@@ -905,9 +908,9 @@ impl ControlLoop {
             }
             return false;
         }
-        if let ControlCommand::Start(config) = command {
+        if let ControlCommand::Start(config, json) = command {
             // Answered once the controller is measured.
-            if let Err(e) = self.start(config, generation, reply) {
+            if let Err(e) = self.start(config, json, generation, reply) {
                 tracing::debug!("start refused: {e}");
             }
             return true;
@@ -961,7 +964,7 @@ impl ControlLoop {
             self.check_motion(generation)?;
         }
         match command {
-            ControlCommand::Start(_) | ControlCommand::Shutdown => Ok(ControlReply::Done),
+            ControlCommand::Start(..) | ControlCommand::Shutdown => Ok(ControlReply::Done),
             ControlCommand::Jog { theta, alpha } => {
                 self.check_zero()?;
                 self.policy.check_jog(theta, alpha)?;
@@ -1040,6 +1043,7 @@ impl ControlLoop {
     fn start(
         &mut self,
         config: Box<ExperimentConfig>,
+        json: ConfigJson,
         generation: Option<u64>,
         reply: Option<oneshot::Sender<Result<ControlReply, ControlError>>>,
     ) -> Result<(), ControlError> {
@@ -1081,6 +1085,7 @@ impl ControlLoop {
         self.pending_start = Some(PendingStart {
             request,
             config,
+            json,
             run,
             generation,
             reply,
@@ -1100,6 +1105,7 @@ impl ControlLoop {
     fn admit(&mut self, pending: PendingStart, measured: Result<f64, String>) {
         let PendingStart {
             config,
+            json,
             run,
             generation,
             reply,
@@ -1119,7 +1125,7 @@ impl ControlLoop {
             // Things may have changed while the controller was measured.
             Ok(_) => self
                 .check_motion(generation)
-                .map(|()| self.begin_run(config, run)),
+                .map(|()| self.begin_run(config, &json, run)),
         };
         if let Err(e) = &outcome {
             self.runlog.event("start_refused", e.to_string());
@@ -1129,7 +1135,12 @@ impl ControlLoop {
         }
     }
 
-    fn begin_run(&mut self, config: Box<ExperimentConfig>, run: RigRun) -> ControlReply {
+    fn begin_run(
+        &mut self,
+        config: Box<ExperimentConfig>,
+        json: &ConfigJson,
+        run: RigRun,
+    ) -> ControlReply {
         let id = self.runlog.next_run_id();
         let steps = run.steps() as u64;
         let _ = self.planner.send(Job::Begin {
@@ -1139,7 +1150,8 @@ impl ControlLoop {
         let config = *config;
         self.runlog.send(LogEntry::RunStarted {
             id,
-            config: serde_json::to_string(&config).unwrap_or_default(),
+            // The text the operator's client sent, as it came.
+            config: json.get().to_owned(),
             rig: self.kind.clone(),
             task: config.task.name().to_owned(),
             controller: config.controller.name().to_owned(),
@@ -1154,7 +1166,7 @@ impl ControlLoop {
             controller: config.controller.name().to_owned(),
             steps,
             period_s: config.period,
-            config: serde_json::to_value(&config).unwrap_or_default(),
+            config: Some(json.clone()),
         });
         self.set_period(config.period);
         self.deadline = Instant::now();

@@ -140,6 +140,7 @@ impl ControllerSpec {
 #[serde(deny_unknown_fields)]
 pub struct ExperimentConfig {
     /// Format version, [`CONFIG_VERSION`].
+    #[serde(deserialize_with = "version_field")]
     pub version: u32,
     /// What the tip follows.
     pub task: Task,
@@ -227,25 +228,70 @@ impl ExperimentConfig {
     /// assert!(ExperimentConfig::from_json(&typo).is_err());
     /// ```
     pub fn from_json(text: &str) -> Result<Self, ConfigError> {
-        let version: VersionProbe =
+        // The current version in one typed read: the version is one of its fields.
+        let typed = serde_json::from_str::<Self>(text);
+        if let Ok(config) = &typed
+            && config.version == CONFIG_VERSION
+        {
+            config.validate().map_err(ConfigError::Invalid)?;
+            return typed.map_err(|e| ConfigError::Malformed(e.to_string()));
+        }
+        // Another version, or not readable as the current one: which version it says.
+        let value: serde_json::Value =
             serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?;
-        let config: Self = match version.version {
-            Some(CONFIG_VERSION) => {
-                serde_json::from_str(text).map_err(|e| ConfigError::Malformed(e.to_string()))?
-            }
-            Some(1) => {
-                let mut value: serde_json::Value = serde_json::from_str(text)
-                    .map_err(|e| ConfigError::Malformed(e.to_string()))?;
-                upgrade_v1(&mut value);
-                serde_json::from_value(value).map_err(|e| ConfigError::Malformed(e.to_string()))?
-            }
+        if value.get("version").and_then(serde_json::Value::as_u64)
+            == Some(u64::from(CONFIG_VERSION))
+            && let Err(e) = typed
+        {
+            // The typed read's reason, with its line and column.
+            return Err(ConfigError::Malformed(e.to_string()));
+        }
+        Self::from_value(value)
+    }
+
+    /// Reads the JSON form from a parsed JSON value (a message that carried a configuration
+    /// inside it), validating everything, with one deserialisation of the configuration: the
+    /// version is read from the value's `version` first (a version-1 form is upgraded in place,
+    /// as [`from_json`](Self::from_json) does).
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the problem: not an object, a wrong version, an invalid value.
+    ///
+    /// ```
+    /// use cdcr_core::experiment::{ControllerSpec, ExperimentConfig};
+    /// use cdcr_core::plant::PlantConfig;
+    /// use cdcr_core::trajectory::Task;
+    ///
+    /// let mpc = ControllerSpec::from_name("mpc").unwrap();
+    /// let config = ExperimentConfig::paper(Task::Circle, mpc, PlantConfig::ideal(), 1);
+    /// let message: serde_json::Value =
+    ///     serde_json::from_str(&format!(r#"{{"config": {}}}"#, config.to_json())).unwrap();
+    /// let read = ExperimentConfig::from_value(message["config"].clone()).unwrap();
+    /// assert_eq!(read, config);
+    /// ```
+    pub fn from_value(mut value: serde_json::Value) -> Result<Self, ConfigError> {
+        use serde::Deserialize as _;
+        let malformed = |e: serde_json::Error| ConfigError::Malformed(e.to_string());
+        let serde_json::Value::Object(fields) = &value else {
+            return Err(ConfigError::Malformed(
+                "a configuration is a JSON object".into(),
+            ));
+        };
+        let version = match fields.get("version") {
+            None | Some(serde_json::Value::Null) => None,
+            Some(v) => Some(u32::deserialize(v).map_err(malformed)?),
+        };
+        match version {
+            Some(CONFIG_VERSION) => {}
+            Some(1) => upgrade_v1(&mut value),
             found => {
                 return Err(ConfigError::Version {
                     found,
                     expected: CONFIG_VERSION,
                 });
             }
-        };
+        }
+        let config: Self = serde_json::from_value(value).map_err(malformed)?;
         config.validate().map_err(ConfigError::Invalid)?;
         Ok(config)
     }
@@ -261,6 +307,8 @@ impl ExperimentConfig {
     /// # Errors
     /// The first invalid parameter.
     pub fn validate(&self) -> Result<(), CoreError> {
+        #[cfg(feature = "counters")]
+        counters::VALIDATED.fetch_add(1, core::sync::atomic::Ordering::Relaxed);
         if self.version != CONFIG_VERSION {
             return Err(CoreError::InvalidParameter {
                 name: "version",
@@ -388,9 +436,35 @@ fn split_seed(seed: u64, stream: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-#[derive(Deserialize)]
-struct VersionProbe {
-    version: Option<u32>,
+/// The `version` field: read like any `u32`, and counted as one deserialisation of a
+/// configuration where the `counters` feature is on (every configuration has the field).
+fn version_field<'de, D: serde::Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+    #[cfg(feature = "counters")]
+    counters::DESERIALISED.fetch_add(1, core::sync::atomic::Ordering::Relaxed);
+    <u32 as serde::Deserialize>::deserialize(d)
+}
+
+/// How many times an [`ExperimentConfig`] was deserialised and validated in this process
+/// (feature `counters`, for tests that count: the bridge's one-parse test).
+#[cfg(feature = "counters")]
+pub mod counters {
+    use core::sync::atomic::{AtomicUsize, Ordering};
+
+    pub(super) static DESERIALISED: AtomicUsize = AtomicUsize::new(0);
+    pub(super) static VALIDATED: AtomicUsize = AtomicUsize::new(0);
+
+    /// Deserialisations of a configuration so far (each typed read of one, by any entry
+    /// point).
+    #[must_use]
+    pub fn deserialised() -> usize {
+        DESERIALISED.load(Ordering::Relaxed)
+    }
+
+    /// Calls of [`ExperimentConfig::validate`](super::ExperimentConfig::validate) so far.
+    #[must_use]
+    pub fn validated() -> usize {
+        VALIDATED.load(Ordering::Relaxed)
+    }
 }
 
 /// Why a configuration could not be read.
