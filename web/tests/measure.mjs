@@ -27,13 +27,14 @@
 // `node web/tests/measure.mjs [--runs N] [--drawing 2d|webgl] [--uncapped] [screenshot.png]`
 // `node web/tests/measure.mjs --cold [--runs N] [--throttle MBIT]`
 // --explore instead measures explore mode: the latency from an edit of a weight to the redrawn
-// plots and table (explore-latency.mjs), 15 edits per experiment, as median and p95.
+// plots and table (explore-latency.mjs), 15 edits per experiment, as median and p95, each
+// experiment on one worker and on as many as the machine has cores, side by side.
 // `node web/tests/measure.mjs --explore`
 import { readdirSync, readFileSync } from "node:fs";
-import { loadavg } from "node:os";
+import { availableParallelism, loadavg } from "node:os";
 import { launchChromium } from "./chromium.mjs";
 import { serve } from "./serve.mjs";
-import { exploreLatencies } from "./explore-latency.mjs";
+import { EXPLORE_CASES, exploreLatencies } from "./explore-latency.mjs";
 
 const args = process.argv.slice(2);
 const cold = args.includes("--cold");
@@ -261,10 +262,18 @@ if (args.includes("--explore")) {
   const server = await serve();
   const browser = await launchChromium();
   try {
-    for (const { name, latencies } of await exploreLatencies(browser, server.url)) {
+    // Side by side: the page's experiments on one worker, then on as many as the machine's
+    // cores (the page's default), case by case.
+    const measured = [];
+    for (const c of EXPLORE_CASES) {
+      for (const cores of [1, availableParallelism()]) {
+        measured.push(...(await exploreLatencies(browser, server.url, { cases: [c], cores })));
+      }
+    }
+    for (const { name, latencies, workers } of measured) {
       const v = [...latencies].sort((a, b) => a - b);
       console.log(JSON.stringify({
-        explore: name, edits: v.length, median_ms: round(quantile(v, 0.5)), p95_ms: round(quantile(v, 0.95)),
+        explore: name, workers, edits: v.length, median_ms: round(quantile(v, 0.5)), p95_ms: round(quantile(v, 0.95)),
         min_ms: round(v[0]), max_ms: round(v.at(-1)), load_average: loadavg().slice(0, 2).map((x) => round(x, 2)),
       }));
     }

@@ -1,0 +1,96 @@
+// The page's experiments on several workers (web/src/pool.js, issue 18's explore budget): four
+// controllers side by side are shared out among the workers, and each gives the native core's
+// digest, as on one worker; Step and Pause during a run answer once, with every run. Needs the
+// bundle and a release cdcr as web/tests/page.test.mjs does.
+import { test, before, after } from "node:test";
+import assert from "node:assert/strict";
+import { execFileSync } from "node:child_process";
+import { existsSync } from "node:fs";
+import { fileURLToPath } from "node:url";
+import { launchChromium } from "./chromium.mjs";
+import { serve } from "./serve.mjs";
+
+const repo = fileURLToPath(new URL("../..", import.meta.url));
+let server, browser;
+
+before(async () => {
+  server = await serve();
+  browser = await launchChromium();
+});
+
+after(async () => {
+  await browser?.close();
+  await server?.close();
+});
+
+// A page at `query` whose navigator says `cores` cores (the pool's size follows it).
+async function open(query, cores) {
+  const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
+  await context.addInitScript((n) => Object.defineProperty(navigator, "hardwareConcurrency", { get: () => n }), cores);
+  const page = await context.newPage();
+  const errors = [];
+  page.on("console", (m) => { if (m.type() === "error") errors.push(m.text()); });
+  page.on("pageerror", (e) => errors.push(String(e)));
+  await page.goto(server.url + query);
+  // A link runs its experiment as it opens.
+  await page.waitForFunction(() => ["running", "done", "error"].includes(document.body.dataset.state), null, { timeout: 30_000 });
+  return { page, errors, close: () => context.close() };
+}
+
+function native(args) {
+  const bin = [process.env.CDCR_BIN, `${repo}target/release/cdcr`].find((p) => p && existsSync(p));
+  const out = bin
+    ? execFileSync(bin, ["run", ...args], { encoding: "utf8" })
+    : execFileSync("cargo", ["run", "--quiet", "--release", "--bin", "cdcr", "--", "run", ...args], { cwd: repo, encoding: "utf8" });
+  return JSON.parse(out);
+}
+
+const CONTROLLERS = ["qpso-mpc", "pso-mpc", "mpc", "qpso-nmpc"];
+const QUERY = `?v=2&task=circle&controller=qpso-mpc&plant=ideal&seed=0&compare=${CONTROLLERS.slice(1).join(",")}`;
+const runs = (page) => page.evaluate(() => window.cdcr.runs.map((r) => ({ controller: r.controller, digest: r.digest, steps: r.columns.time.length })));
+const workers = (page) => page.evaluate(() => window.cdcrBoot.pool.size);
+
+test("four controllers on four workers, on two, and on one give the native digests, in the page's order", async () => {
+  const expected = CONTROLLERS.map((c) => ({ controller: c, digest: native(["--task", "circle", "--controller", c, "--plant", "ideal", "--seed", "0"]).digest, steps: 125 }));
+  for (const cores of [4, 2, 1]) {
+    const { page, errors, close } = await open(QUERY, cores);
+    await page.waitForFunction(() => document.body.dataset.state === "done", null, { timeout: 120_000 });
+    assert.deepEqual(await runs(page), expected, `${cores} cores`);
+    assert.equal(await workers(page), cores, `${cores} cores: workers`);
+    assert.deepEqual(errors, []);
+    await close();
+  }
+});
+
+test("on two workers, Step during a run and Pause answer with every run, once each", async () => {
+  const { page, errors, close } = await open(QUERY.replace("task=circle", "task=spiral"), 2);
+  // Every merged result the page is given, counted in the page.
+  await page.evaluate(() => {
+    const worker = window.cdcrBoot.pool;
+    const onmessage = worker.onmessage;
+    window.poolResults = [];
+    worker.onmessage = (e) => {
+      if (e.data.type === "result") window.poolResults.push(e.data.runs.map((r) => r.columns.time.length));
+      onmessage(e);
+    };
+  });
+  await page.waitForFunction(() => document.getElementById("progress").value >= 40);
+  await page.click("#step");
+  await page.waitForFunction(() => document.body.dataset.state === "paused");
+  await page.waitForTimeout(500);
+  const results = await page.evaluate(() => window.poolResults);
+  // The pause's result, then the step's: four runs each, one step further in the second (a
+  // run that has finished, 628 steps of the spiral, stays finished).
+  assert.equal(results.length, 2, JSON.stringify(results));
+  assert.ok(results.every((r) => r.length === 4));
+  assert.ok(results[0].some((n) => n < 628), `every run finished before the step: ${JSON.stringify(results)}`);
+  for (let i = 0; i < 4; i++) assert.equal(results[1][i], Math.min(results[0][i] + 1, 628), JSON.stringify(results));
+  // Step again while paused: one more result.
+  await page.click("#step");
+  await page.waitForFunction(() => window.poolResults.length === 3);
+  await page.waitForTimeout(300);
+  assert.equal(await page.evaluate(() => window.poolResults.length), 3);
+  await page.click("#reset");
+  assert.deepEqual(errors, []);
+  await close();
+});
