@@ -54,6 +54,7 @@ async fn the_pages_start_experiment_is_deserialised_once() {
         message.len()
     );
     assert_eq!(deserialised, 1, "one deserialisation per accepted command");
+    assert_eq!(validated, 1, "one validation per accepted command");
 
     // Stored as the page sent it, forwarded with the same content.
     operator

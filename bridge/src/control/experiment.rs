@@ -7,6 +7,7 @@ use std::sync::mpsc::RecvTimeoutError;
 use std::time::{Duration, Instant};
 
 use cdcr_core::experiment::{ExperimentConfig, Plan, tracking_error};
+use cdcr_core::trajectory::ReferenceTrajectory;
 use cdcr_rig::rig::RigSample;
 use cdcr_rig::run::{Observation, RigRun};
 use tokio::sync::oneshot;
@@ -45,6 +46,7 @@ pub(super) struct PendingStart {
     pub(super) request: u64,
     pub(super) config: Box<ExperimentConfig>,
     pub(super) json: ConfigJson,
+    pub(super) reference: ReferenceTrajectory,
     pub(super) run: RigRun,
     pub(super) generation: Option<u64>,
     pub(super) reply: Option<oneshot::Sender<Result<ControlReply, ControlError>>>,
@@ -77,14 +79,13 @@ impl ControlLoop {
         {
             return refuse(reply, e);
         }
-        let run = match RigRun::new((*config).clone()) {
-            Ok(run) => run,
-            Err(e) => return refuse(reply, ControlError::Config(e.to_string())),
-        };
-        let reference = match config.reference() {
+        // Validated where it was read (the server, `ExperimentConfig::from_json`): sampled once
+        // here, for the limits, the run's steps and the planner.
+        let reference = match config.sample_reference() {
             Ok(r) => r,
             Err(e) => return refuse(reply, ControlError::Config(e.to_string())),
         };
+        let run = RigRun::with_steps((*config).clone(), reference.steps());
         if let Err(e) = self.policy.check_experiment(&config, &reference) {
             return refuse(reply, e.into());
         }
@@ -93,6 +94,7 @@ impl ControlLoop {
         let job = Job::Admit {
             request,
             config: config.clone(),
+            reference: reference.clone(),
             estimate,
             steps: self.config.admission_steps.max(1),
             limit: config.period * self.config.admission_share,
@@ -104,6 +106,7 @@ impl ControlLoop {
             request,
             config,
             json,
+            reference,
             run,
             generation,
             reply,
@@ -124,6 +127,7 @@ impl ControlLoop {
         let PendingStart {
             config,
             json,
+            reference,
             run,
             generation,
             reply,
@@ -143,7 +147,7 @@ impl ControlLoop {
             // Things may have changed while the controller was measured.
             Ok(_) => self
                 .check_motion(generation)
-                .map(|()| self.begin_run(config, &json, run)),
+                .map(|()| self.begin_run(config, &json, reference, run)),
         };
         if let Err(e) = &outcome {
             self.runlog.event("start_refused", e.to_string());
@@ -157,6 +161,7 @@ impl ControlLoop {
         &mut self,
         config: Box<ExperimentConfig>,
         json: &ConfigJson,
+        reference: ReferenceTrajectory,
         run: RigRun,
     ) -> ControlReply {
         let id = self.runlog.next_run_id();
@@ -164,6 +169,7 @@ impl ControlLoop {
         let _ = self.planner.send(Job::Begin {
             run: id,
             config: config.clone(),
+            reference,
         });
         let config = *config;
         self.runlog.send(LogEntry::RunStarted {

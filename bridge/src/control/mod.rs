@@ -144,8 +144,9 @@ fn make_realtime(_priority: u8) -> Result<(), String> {
 /// What the loop can be asked to do.
 #[derive(Clone, Debug, PartialEq)]
 pub enum ControlCommand {
-    /// Run an experiment: the configuration as the core read it, and the JSON text it was read
-    /// from (what the run log stores and `run_started` forwards).
+    /// Run an experiment: the configuration as the core read it (validated there, and not
+    /// again: `ExperimentConfig::from_json`), and the JSON text it was read from (what the run
+    /// log stores and `run_started` forwards).
     Start(Box<ExperimentConfig>, ConfigJson),
     /// Move to `[θ, α]`, rad.
     Jog {

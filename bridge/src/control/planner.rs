@@ -7,6 +7,7 @@ use std::sync::mpsc::{Receiver, Sender};
 use std::time::{Duration, Instant};
 
 use cdcr_core::experiment::{ExperimentConfig, Planner};
+use cdcr_core::trajectory::ReferenceTrajectory;
 
 use super::Input;
 
@@ -17,6 +18,7 @@ pub(super) enum Job {
     Admit {
         request: u64,
         config: Box<ExperimentConfig>,
+        reference: ReferenceTrajectory,
         estimate: [f64; 5],
         steps: usize,
         limit: f64,
@@ -25,6 +27,7 @@ pub(super) enum Job {
     Begin {
         run: i64,
         config: Box<ExperimentConfig>,
+        reference: ReferenceTrajectory,
     },
     /// Plan step `k` of `run` from `estimate`.
     Step {
@@ -52,30 +55,34 @@ pub(super) fn planner_thread(
             Job::Admit {
                 request,
                 config,
+                reference,
                 estimate,
                 steps,
                 limit,
             } => {
-                let result =
-                    Planner::new(&config)
-                        .map_err(|e| e.to_string())
-                        .and_then(|mut planner| {
-                            let mut worst: f64 = 0.0;
-                            for k in 0..steps.min(planner.steps()) {
-                                let started = Instant::now();
-                                planner
-                                    .plan(k, &estimate, &mut clock, None)
-                                    .map_err(|e| e.to_string())?;
-                                worst = worst.max(started.elapsed().as_secs_f64());
-                                if worst > limit {
-                                    break;
-                                }
+                let result = Planner::with_reference(&config, reference)
+                    .map_err(|e| e.to_string())
+                    .and_then(|mut planner| {
+                        let mut worst: f64 = 0.0;
+                        for k in 0..steps.min(planner.steps()) {
+                            let started = Instant::now();
+                            planner
+                                .plan(k, &estimate, &mut clock, None)
+                                .map_err(|e| e.to_string())?;
+                            worst = worst.max(started.elapsed().as_secs_f64());
+                            if worst > limit {
+                                break;
                             }
-                            Ok(worst)
-                        });
+                        }
+                        Ok(worst)
+                    });
                 Some(Input::Admitted { request, result })
             }
-            Job::Begin { run, config } => match Planner::new(&config) {
+            Job::Begin {
+                run,
+                config,
+                reference,
+            } => match Planner::with_reference(&config, reference) {
                 Ok(planner) => {
                     current = Some((run, planner));
                     None

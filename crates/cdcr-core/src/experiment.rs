@@ -371,6 +371,19 @@ impl ExperimentConfig {
     /// The first invalid parameter.
     pub fn reference(&self) -> Result<ReferenceTrajectory, CoreError> {
         self.validate()?;
+        self.sample_reference()
+    }
+
+    /// Samples the reference as [`reference`](Self::reference) does, without validating the
+    /// configuration again: for one that [`from_json`](Self::from_json) or
+    /// [`from_value`](Self::from_value) returned, or [`validate`](Self::validate) accepted (the
+    /// bridge validates a run's configuration once, where it reads it). The sampling still
+    /// checks what it needs itself (the period, the duration, the number of steps, the
+    /// waypoints); an unchecked controller or plant is not looked at here.
+    ///
+    /// # Errors
+    /// An invalid period, duration or task.
+    pub fn sample_reference(&self) -> Result<ReferenceTrajectory, CoreError> {
         ReferenceTrajectory::sample_with_lookahead(
             &self.task,
             &self.geometry,
@@ -808,6 +821,27 @@ impl Planner {
     /// The first invalid parameter.
     pub fn new(config: &ExperimentConfig) -> Result<Self, CoreError> {
         let (reference, controller) = config.reference_and_controller()?;
+        Ok(Self {
+            reference,
+            controller,
+            period: config.period,
+        })
+    }
+
+    /// Builds `config`'s controller around `reference`, already sampled from it
+    /// ([`ExperimentConfig::sample_reference`]), without validating the configuration again:
+    /// for one validated where it was read. The controller checks its own settings.
+    ///
+    /// # Errors
+    /// An invalid controller setting.
+    pub fn with_reference(
+        config: &ExperimentConfig,
+        reference: ReferenceTrajectory,
+    ) -> Result<Self, CoreError> {
+        let controller =
+            config
+                .controller
+                .build(config.geometry, config.period, config.controller_seed())?;
         Ok(Self {
             reference,
             controller,

@@ -83,13 +83,20 @@ impl RigRun {
     /// The first invalid parameter.
     pub fn new(config: ExperimentConfig) -> Result<Self, CoreError> {
         let steps = config.reference()?.steps();
+        Ok(Self::with_steps(config, steps))
+    }
+
+    /// Sets up `config`, validated already, whose reference has `steps` steps (the caller
+    /// sampled it: [`ExperimentConfig::sample_reference`]).
+    #[must_use]
+    pub fn with_steps(config: ExperimentConfig, steps: usize) -> Self {
         let log = RunLog::for_run(&config, steps);
-        Ok(Self {
+        Self {
             config,
             steps,
             log,
             last: None,
-        })
+        }
     }
 
     /// The configuration.
