@@ -1,81 +1,122 @@
 // Experiment configurations: the paper's base from the core (`paperConfig`), the Table 1
 // parameters from the form edited into it, and the page's own limits on what it will run.
-import { paperConfig, taskNames, controllerNames, plantPresets } from "../pkg/cdcr_wasm.js";
+// This file keeps the form's layout only: which field writes where in the configuration's
+// JSON (its JSON paths, the paths the core's errors name), its label and group, whole number
+// or not, its unit. The names, defaults and ranges come from the core's catalog.
+import { paperConfig, catalog } from "../pkg/cdcr_wasm.js";
 
-// The tasks, controllers and plant presets the core knows, filled from the core by `loadNames`
-// once the WebAssembly is initialised (so no list is kept here as well).
+// The tasks, controllers and plant presets the core knows, the controllers that optimise with
+// a swarm, and the range the core enforces at each JSON path ({min, max, integer}): filled
+// from the core's catalog by `loadNames` once the WebAssembly is initialised (so no list is
+// kept here as well).
 export const TASKS = [];
 export const CONTROLLERS = [];
 export const PLANTS = [];
+export const SWARMS = [];
+export const RANGES = new Map();
 
 export function loadNames() {
-  TASKS.splice(0, TASKS.length, ...taskNames());
-  CONTROLLERS.splice(0, CONTROLLERS.length, ...controllerNames());
-  PLANTS.splice(0, PLANTS.length, ...plantPresets());
+  const core = JSON.parse(catalog());
+  TASKS.splice(0, TASKS.length, ...core.tasks.map((t) => t.name));
+  CONTROLLERS.splice(0, CONTROLLERS.length, ...core.controllers.map((c) => c.name));
+  PLANTS.splice(0, PLANTS.length, ...core.plants.map((p) => p.name));
+  SWARMS.splice(0, SWARMS.length, ...core.controllers.filter((c) => c.swarm).map((c) => c.name));
+  RANGES.clear();
+  for (const { path, ...range } of core.ranges) RANGES.set(path, range);
 }
 
 // Per-step and per-run swarm work the page refuses (evaluations of the cost).
 export const MAX_WORK_PER_STEP = 1e5;
 export const MAX_WORK_PER_RUN = 2e8;
 
-// The Table 1 fields of the form: id, label, integer?, range.
+// The JSON path of a controller configuration's swarm settings (the exact QP has none; its
+// `controller.solver` has no swarm fields).
+const swarmPath = (c) => (c.controller.kind === "nonlinear" ? "controller.qpso" : "controller.solver");
+
+// The Table 1 fields of the form: id, label, integer?, the JSON paths it writes.
 export const PARAMS = [
-  { id: "prediction", label: "prediction horizon Mq", int: true, min: 1, max: 200 },
-  { id: "control", label: "control horizon Md", int: true, min: 1, max: 50 },
-  { id: "particles", label: "particles N", int: true, min: 2, max: 2000 },
-  { id: "iterations", label: "iterations", int: true, min: 1, max: 2000 },
-  { id: "period", label: "sampling period T (s)", int: false, min: 1e-3, max: 0.5 },
+  { id: "prediction", label: "prediction horizon Mq", int: true, paths: () => ["controller.horizon.prediction"] },
+  { id: "control", label: "control horizon Md", int: true, paths: () => ["controller.horizon.control"] },
+  { id: "particles", label: "particles N", int: true, paths: (c) => [`${swarmPath(c)}.particles`] },
+  { id: "iterations", label: "iterations", int: true, paths: (c) => [`${swarmPath(c)}.iterations`] },
+  { id: "period", label: "sampling period T (s)", int: false, paths: () => ["period"] },
 ];
+
+// The seed field (not a parameter of PARAMS or EXTRA: it picks the paper's configuration).
+export const SEED = { id: "seed", int: true, paths: () => ["seed"] };
 
 const DEG = Math.PI / 180;
 const sym = (a, i, v) => { a.control_min[i] = -v; a.control_max[i] = v; };
+const indexed = (path, ...indices) => () => indices.map((i) => `${path}.${i}`);
 
 // The other editable settings: where each lives in the configuration (get/set, in the form's
-// units), its range, the name the core's validation uses for it, and its fieldset. `when`
-// says whether a controller configuration has the setting; `blank` lets it be empty (null),
-// shown with `placeholder`; `keep` leaves a plant field alone when the plant preset changes.
+// units; `paths`, the JSON paths it writes, the first the one whose range it shows; `unit`, the
+// JSON's value of one unit of the form's), and its fieldset. `when` says whether a controller
+// configuration has the setting; `blank` lets it be empty (null), shown with `placeholder`;
+// `keep` leaves a plant field alone when the plant preset changes.
 export const EXTRA = [
-  { id: "swarm_seed", group: "swarm", label: "swarm seed (blank = the seed)", min: 0, max: 2 ** 53 - 1, int: true, blank: true, core: "swarm_seed", placeholder: "the seed",
+  { id: "swarm_seed", group: "swarm", label: "swarm seed (blank = the seed)", int: true, blank: true, placeholder: "the seed", paths: () => ["swarm_seed"],
     get: (c) => c.swarm_seed ?? null, set: (c, v) => { c.swarm_seed = v; } },
-  { id: "eta_start", group: "swarm", label: "QPSO η start", min: 1e-6, max: 2, core: "qpso.eta_start",
+  { id: "eta_start", group: "swarm", label: "QPSO η start", paths: (c) => [`${swarmPath(c)}.eta_start`],
     when: (c) => swarmOf(c.controller)?.eta_start !== undefined,
     get: (c) => swarmOf(c.controller).eta_start, set: (c, v) => { swarmOf(c.controller).eta_start = v; } },
-  { id: "eta_end", group: "swarm", label: "QPSO η end", min: 1e-6, max: 2, core: "qpso.eta_end",
+  { id: "eta_end", group: "swarm", label: "QPSO η end", paths: (c) => [`${swarmPath(c)}.eta_end`],
     when: (c) => swarmOf(c.controller)?.eta_end !== undefined,
     get: (c) => swarmOf(c.controller).eta_end, set: (c, v) => { swarmOf(c.controller).eta_end = v; } },
-  { id: "w_angle", group: "weights", label: "B: θ and α weight", min: 0, max: 1e6,
+  { id: "w_angle", group: "weights", label: "B: θ and α weight", paths: indexed("controller.weights.state", 3, 4),
     get: (c) => c.controller.weights.state[3], set: (c, v) => { c.controller.weights.state.splice(3, 2, v, v); } },
-  { id: "w_position", group: "weights", label: "B: position weight", min: 0, max: 1e6,
+  { id: "w_position", group: "weights", label: "B: position weight", paths: indexed("controller.weights.state", 0, 1, 2),
     get: (c) => c.controller.weights.state[0], set: (c, v) => { c.controller.weights.state.splice(0, 3, v, v, v); } },
-  { id: "w_increment", group: "weights", label: "C: increment weight", min: 0, max: 1e6, core: "weights.increment",
+  { id: "w_increment", group: "weights", label: "C: increment weight", paths: indexed("controller.weights.increment", 0, 1),
     get: (c) => c.controller.weights.increment[0], set: (c, v) => { c.controller.weights.increment = [v, v]; } },
-  { id: "w_slack", group: "weights", label: "ρ: slack weight", min: 0, max: 1e9, core: "weights.slack",
+  { id: "w_slack", group: "weights", label: "ρ: slack weight", paths: () => ["controller.weights.slack"],
     get: (c) => c.controller.weights.slack, set: (c, v) => { c.controller.weights.slack = v; } },
-  { id: "cable_speed_max", group: "bounds", label: "cable speed max (cm/s, blank = none)", min: 1e-3, max: 1e4, blank: true, core: "cable_speed_max", placeholder: "none",
+  { id: "cable_speed_max", group: "bounds", label: "cable speed max (cm/s, blank = none)", blank: true, placeholder: "none", paths: () => ["controller.bounds.cable_speed_max"],
     get: (c) => c.controller.bounds.cable_speed_max ?? null, set: (c, v) => { c.controller.bounds.cable_speed_max = v; } },
-  { id: "theta_dot_max", group: "bounds", label: "|θ̇|max (rad/s)", min: 1e-3, max: 100,
+  { id: "theta_dot_max", group: "bounds", label: "|θ̇|max (rad/s)", paths: () => ["controller.bounds.control_max.0", "controller.bounds.control_min.0"],
     get: (c) => c.controller.bounds.control_max[0], set: (c, v) => sym(c.controller.bounds, 0, v) },
-  { id: "alpha_dot_max", group: "bounds", label: "|α̇|max (rad/s)", min: 1e-3, max: 100,
+  { id: "alpha_dot_max", group: "bounds", label: "|α̇|max (rad/s)", paths: () => ["controller.bounds.control_max.1", "controller.bounds.control_min.1"],
     get: (c) => c.controller.bounds.control_max[1], set: (c, v) => sym(c.controller.bounds, 1, v) },
-  { id: "increment_max", group: "bounds", label: "|Δw|max (rad/s)", min: 1e-3, max: 100, core: "increment_max",
+  { id: "increment_max", group: "bounds", label: "|Δw|max (rad/s)", paths: indexed("controller.bounds.increment_max", 0, 1),
     get: (c) => c.controller.bounds.increment_max[0], set: (c, v) => { c.controller.bounds.increment_max = [v, v]; } },
-  { id: "theta_max", group: "bounds", label: "θ max (rad)", min: 1e-3, max: 2 * Math.PI, core: "state_max",
+  { id: "theta_max", group: "bounds", label: "θ max (rad)", paths: () => ["controller.bounds.state_max.3", "controller.bounds.state_min.3"],
     get: (c) => c.controller.bounds.state_max[3], set: (c, v) => { c.controller.bounds.state_max[3] = v; } },
-  { id: "output_speed", group: "plant", label: "servo speed at the output (rpm, blank = unlimited)", min: 1e-3, max: 1e5, blank: true, core: "servo.output_speed",
+  { id: "output_speed", group: "plant", label: "servo speed at the output (rpm, blank = unlimited)", blank: true, paths: () => ["plant.servo.output_speed", "plant.servo.motor_speed"],
     get: (c) => outputRpm(c.plant.servo), set: (c, v) => { c.plant.servo.output_speed = v; c.plant.servo.motor_speed = null; } },
-  { id: "plant_seed", group: "plant", label: "plant seed: noise and drift (blank = the seed)", min: 0, max: 2 ** 53 - 1, int: true, blank: true, core: "plant_seed", placeholder: "the seed", keep: true,
+  { id: "plant_seed", group: "plant", label: "plant seed: noise and drift (blank = the seed)", int: true, blank: true, placeholder: "the seed", keep: true, paths: () => ["plant_seed"],
     get: (c) => c.plant_seed ?? null, set: (c, v) => { c.plant_seed = v; } },
-  { id: "time_constant", group: "plant", label: "servo time constant (s)", min: 0, max: 10, core: "servo.time_constant",
+  { id: "time_constant", group: "plant", label: "servo time constant (s)", paths: () => ["plant.servo.time_constant"],
     get: (c) => c.plant.servo.time_constant, set: (c, v) => { c.plant.servo.time_constant = v; } },
-  { id: "backlash", group: "plant", label: "cable backlash (cm)", min: 0, max: 5, core: "cable.backlash",
+  { id: "backlash", group: "plant", label: "cable backlash (cm)", paths: () => ["plant.cable.backlash"],
     get: (c) => c.plant.cable.backlash, set: (c, v) => { c.plant.cable.backlash = v; } },
-  { id: "orientation_noise", group: "plant", label: "IMU orientation noise (°)", min: 0, max: 0.5 / DEG, core: "imu.orientation_noise",
+  { id: "orientation_noise", group: "plant", label: "IMU orientation noise (°)", unit: DEG, paths: () => ["plant.imu.orientation_noise"],
     get: (c) => c.plant.imu.orientation_noise / DEG, set: (c, v) => { c.plant.imu.orientation_noise = v * DEG; } },
-  { id: "mismatch_length", group: "plant", label: "length mismatch (fraction)", min: -0.5, max: 0.5, core: "mismatch.length",
+  { id: "mismatch_length", group: "plant", label: "length mismatch (fraction)", paths: () => ["plant.mismatch.length"],
     get: (c) => c.plant.mismatch.length, set: (c, v) => { c.plant.mismatch.length = v; } },
-  { id: "mismatch_radius", group: "plant", label: "routing-radius mismatch (fraction)", min: -0.5, max: 0.5, core: "mismatch.routing_radius",
+  { id: "mismatch_radius", group: "plant", label: "routing-radius mismatch (fraction)", paths: () => ["plant.mismatch.routing_radius"],
     get: (c) => c.plant.mismatch.routing_radius, set: (c, v) => { c.plant.mismatch.routing_radius = v; } },
 ];
+
+// Every field of the form with JSON paths.
+export const FIELDS = [SEED, ...PARAMS, ...EXTRA];
+
+// The field of the form that writes the JSON path `path` of `config`, or undefined.
+export function fieldOf(config, path) {
+  if (path === null || path === undefined) return undefined;
+  return FIELDS.find((spec) => (!spec.when || spec.when(config)) && spec.paths(config).includes(path));
+}
+
+// The range the core enforces on a field, in the form's units, at its first JSON path (or at
+// `path`): {min, max} or undefined (before the catalog is loaded, or for a path with none).
+export function rangeOf(spec, config, path = spec.paths(config)[0]) {
+  const range = RANGES.get(path);
+  if (!range) return undefined;
+  const unit = spec.unit ?? 1;
+  // A bound whose field sets the opposite (|θ̇|max writes -v below): its range, mirrored.
+  const mirrored = path.includes("control_min");
+  const [min, max] = mirrored ? [-range.max, -range.min] : [range.min, range.max];
+  return { min: shown(min / unit), max: shown(max / unit) };
+}
 
 // The servo's speed limit at the output, rpm (a motor-side speed, as version-1 configurations
 // give it, divided by the reduction), or null for unlimited.
@@ -138,12 +179,13 @@ export function buildConfig({ task, plant, seed, params }, controller) {
   return applyParams(config, params);
 }
 
-// Checks one form value; returns an error message or "".
+// Checks one form value as the form reads it (a number, a whole number for an integer field);
+// returns an error message or "". Ranges are the core's to check (`validateConfig`).
 export function checkParam(spec, value) {
   if (spec.blank && value === null) return "";
   if (!Number.isFinite(value)) return "enter a number";
-  if (spec.int && !Number.isInteger(value)) return "must be a whole number";
-  if (value < spec.min || value > spec.max) return `between ${spec.min} and ${spec.max}`;
+  // (Up to 2⁵³, the first whole number a JavaScript number may stand for more than one of.)
+  if (spec.int && !(Number.isInteger(value) && value >= 0 && value <= 2 ** 53)) return "must be a whole number";
   return "";
 }
 
@@ -151,10 +193,6 @@ export function checkParam(spec, value) {
 // Returns {field, message} pairs.
 export function checkWork(config) {
   const problems = [];
-  const { horizon } = config.controller;
-  if (horizon.control > horizon.prediction) {
-    problems.push({ field: "control", message: "Md cannot exceed Mq" });
-  }
   const swarm = swarmOf(config.controller);
   if (swarm) {
     const perStep = swarm.particles * swarm.iterations;

@@ -1,7 +1,7 @@
 // The teaching page: the form, the worker that runs the experiments, the 3D replay, the plots,
 // the metrics table and sharing by URL.
-import init, { configToQuery, queryToConfig, paperConfig, controllerOf } from "../pkg/cdcr_wasm.js";
-import { TASKS, CONTROLLERS, PLANTS, PARAMS, EXTRA, loadNames, applyParams, paramsOf, extrasOf, checkParam, checkWork } from "./config.js";
+import init, { configToQuery, queryToConfig, paperConfig, describeConfig, validateConfig } from "../pkg/cdcr_wasm.js";
+import { TASKS, CONTROLLERS, PLANTS, SWARMS, PARAMS, EXTRA, loadNames, applyParams, paramsOf, extrasOf, checkParam, checkWork, fieldOf, rangeOf } from "./config.js";
 import { RobotView } from "./scene.js";
 import { Plots } from "./plots.js";
 import { initRig, withCode } from "./rig.js";
@@ -12,9 +12,8 @@ import { parseLog, periodOf, listRuns, fetchRun } from "./recorded.js";
 
 const $ = (id) => document.getElementById(id);
 const COLORS = { "qpso-mpc": "#1f77b4", "pso-mpc": "#d62728", mpc: "#2ca02c", "qpso-nmpc": "#9467bd", recorded: "#ff7f0e" };
-const SWARMS = ["qpso-mpc", "pso-mpc", "qpso-nmpc"]; // the controllers that optimise with a swarm
 const METRICS = ["mean_error_cm", "std_error_cm", "max_error_cm", "response_time_s", "solver_time_median_us"];
-const MAX_SEED = 2n ** 53n - 1n; // the largest seed a JavaScript number holds exactly
+const HELD_EXACTLY = 2n ** 53n; // a whole number above it is not held exactly by a JavaScript number
 const SEED_RANGE = "a whole number from 0 to 2⁵³−1 (9007199254740991)";
 
 // Page state, also exposed as window.cdcr for the tests.
@@ -36,9 +35,13 @@ const page = {
   plots: null,
   exploring: false, // the run in flight was started by an edit in explore mode
   explored: [], // explore mode: {edit, drawn} (performance.now()) of each edit's redraw (measure.mjs)
+  problem: null, // the core's last refusal of the form's configuration: {path, value, reason, message}
 
 };
 window.cdcr = page;
+
+// What the core says a configuration (object) is: {task, controller, plant_preset, plant_base, swarm}.
+const describe = (config) => JSON.parse(describeConfig(JSON.stringify(config)));
 
 function setState(state) {
   page.state = state;
@@ -68,18 +71,25 @@ function buildForm() {
       <span class="swatch" style="background:${COLORS[c]}"></span>${c}`;
     $("controllers").append(label);
   }
-  const defaults = paramsOf(JSON.parse(paperConfig("circle", "qpso-mpc", "ideal", 0n)));
+  const base = JSON.parse(paperConfig("circle", "qpso-mpc", "ideal", 0n));
+  const defaults = paramsOf(base);
+  // The core's range of each field, as a hint of the number box (the core checks it: a value
+  // outside is sent to the core, whose reason is shown beside the field).
+  const bounds = (spec) => {
+    const range = rangeOf(spec, base);
+    return range ? ` min="${range.min}" max="${range.max}"` : "";
+  };
   for (const spec of PARAMS) {
     const label = document.createElement("label");
     label.innerHTML = `${spec.label}
-      <input id="${spec.id}" type="number" step="${spec.int ? 1 : "any"}" min="${spec.min}" max="${spec.max}" value="${defaults[spec.id]}">
+      <input id="${spec.id}" type="number" step="${spec.int ? 1 : "any"}"${bounds(spec)} value="${defaults[spec.id]}">
       <span class="field-error" id="err-${spec.id}"></span>`;
     $("params").append(label);
   }
   for (const spec of EXTRA) {
     const label = document.createElement("label");
     label.innerHTML = `${spec.label}
-      <input id="${spec.id}" type="number" step="any" min="${spec.min}" max="${spec.max}"${spec.blank ? ` placeholder="${spec.placeholder ?? "unlimited"}"` : ""}>
+      <input id="${spec.id}" type="number" step="any"${bounds(spec)}${spec.blank ? ` placeholder="${spec.placeholder ?? "unlimited"}"` : ""}>
       <span class="field-error" id="err-${spec.id}"></span>`;
     $(`params-${spec.group}`).append(label);
     setField(spec.id, defaults[spec.id]);
@@ -114,7 +124,7 @@ function readWhole(input) {
   const text = input.value.trim();
   if (text === "") return { error: `enter ${SEED_RANGE}` };
   if (!/^\d+$/.test(text)) return { error: SEED_RANGE };
-  if (BigInt(text) > MAX_SEED) return { error: `${text} is above 2⁵³−1, the largest seed this page holds exactly (the command line takes any 64-bit seed)` };
+  if (BigInt(text) > HELD_EXACTLY) return { error: `${text} is above 2⁵³−1, the largest seed this page holds exactly (the command line takes any 64-bit seed)` };
   return { value: Number(text) };
 }
 
@@ -215,7 +225,7 @@ function firstConfig(form) {
       if (!["seed", "controller", "plant"].includes(key)) config[key] = structuredClone(base[key]);
     }
     if (form.plant === page.basePlant) config.plant = structuredClone(base.plant);
-    if (controllerOf(JSON.stringify(base)) === controller) config.controller = structuredClone(base.controller);
+    if (describe(base).controller === controller) config.controller = structuredClone(base.controller);
     else carrySettings(base.controller, config.controller);
   }
   return applyParams(config, form.params);
@@ -225,6 +235,7 @@ function firstConfig(form) {
 // The first controller's configuration is the shared one if restored from a URL; the others
 // copy it with their own controller, so everything else (task, plant, seed, T) is common.
 function experimentConfigs() {
+  page.problem = null;
   const form = readForm();
   if (!form) return null;
   const first = page.shared ?? firstConfig(form);
@@ -243,13 +254,18 @@ function experimentConfigs() {
       showRunProblems(problems.map((p) => ({ id: p.field, message: `${form.controllers[i]}: ${p.message}` })));
       return null;
     }
-    try {
-      configToQuery(JSON.stringify(config));
-    } catch (e) {
-      const message = `${form.controllers[i]}: ${e.message ?? e}`;
-      // Beside the field the core names, if it is one of the form's, and in the alert.
-      const spec = EXTRA.find((s) => s.core && message.includes(s.core));
-      if (spec) markField(spec.id, message);
+    const problem = JSON.parse(validateConfig(JSON.stringify(config)));
+    if (problem) {
+      // Beside the field whose JSON path the core names, if it is one of the form's, and in
+      // the alert.
+      page.problem = problem;
+      const spec = fieldOf(config, problem.path);
+      const message = `${form.controllers[i]}: ${problem.message}`;
+      if (spec) {
+        const range = rangeOf(spec, config, problem.path);
+        const bounds = range ? ` (between ${range.min} and ${range.max})` : "";
+        markField(spec.id, `${form.controllers[i]}: ${problem.path}: ${problem.reason}${bounds}`);
+      }
       showRunProblems([{ id: spec?.id ?? "task", message }]);
       showAlert(message);
       return null;
@@ -261,10 +277,9 @@ function experimentConfigs() {
 // Sets the form from a configuration (and the controllers to show).
 function setForm(config, controllers) {
   $("task").value = config.task.kind;
-  // The plant preset whose settings equal the configuration's, if any.
-  const plant = PLANTS.find((p) => JSON.stringify(JSON.parse(paperConfig(config.task.kind, "mpc", p, 0n)).plant) === JSON.stringify(config.plant));
-  const byEstimator = PLANTS.find((p) => p !== "ideal" && JSON.parse(paperConfig(config.task.kind, "mpc", p, 0n)).plant.estimator.kind === config.plant.estimator?.kind);
-  $("plant").value = plant ?? byEstimator ?? "lab";
+  // The plant preset the configuration's plant is written relative to (the core's: the
+  // preset equal to it, else one with its estimator, else lab).
+  $("plant").value = describe(config).plant_base;
   page.basePlant = $("plant").value;
   $("seed").value = String(config.seed);
   const params = paramsOf(config);
@@ -473,7 +488,7 @@ async function share() {
 // The controllers of a `compare=` list: each known to the core, each once (in order, without
 // the shared link's own), so the list can never ask for more runs than there are controllers.
 function compareList(text, first) {
-  const names = decodeURIComponent(text).split(",").filter(Boolean);
+  const names = text.split(",").filter(Boolean);
   const out = [];
   for (const c of names) {
     if (!CONTROLLERS.includes(c)) {
@@ -558,16 +573,15 @@ function runLesson(opened) {
 
 // Restores an experiment from the page's URL query; returns whether one was restored.
 function restoreFromUrl() {
-  const query = location.search.slice(1);
-  if (!query) return false;
-  const pairs = query.split("&");
-  const compare = pairs.find((p) => p.startsWith("compare="));
-  const core = pairs.filter((p) => !p.startsWith("compare=")).join("&");
+  const params = new URLSearchParams(location.search);
+  if ([...params.keys()].length === 0) return false;
+  const compare = params.get("compare");
+  params.delete("compare");
   try {
-    const json = queryToConfig(core);
+    const json = queryToConfig(params.toString());
     const config = JSON.parse(json);
-    const first = controllerOf(json);
-    const controllers = [first, ...(compare ? compareList(compare.slice("compare=".length), first) : [])];
+    const first = describe(config).controller;
+    const controllers = [first, ...(compare !== null ? compareList(compare, first) : [])];
     const problems = checkWork(config);
     if (problems.length) throw new Error(problems[0].message);
     setForm(config, controllers);
@@ -663,7 +677,7 @@ function openRecorded({ log, config, label, text }) {
     return;
   }
   const json = JSON.stringify(config);
-  const controller = controllerOf(json);
+  const controller = describe(config).controller;
   page.controllers = [controller];
   page.configs = [config];
   view.setRobots([COLORS.recorded, COLORS[controller]]);

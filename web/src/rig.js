@@ -40,12 +40,13 @@ const $ = (id) => document.getElementById(id);
 // reads its query as a shared experiment (main.js), and so that Share never copies them. The
 // code is kept for this tab (sessionStorage), so a reload still connects.
 function takeFromAddress(name) {
-  const pairs = location.search.slice(1).split("&").filter(Boolean);
-  const found = pairs.find((p) => p.startsWith(`${name}=`));
-  if (found === undefined) return "";
-  const rest = pairs.filter((p) => !p.startsWith(`${name}=`));
-  history.replaceState(null, "", `${location.pathname}${rest.length ? `?${rest.join("&")}` : ""}${location.hash}`);
-  try { return decodeURIComponent(found.slice(name.length + 1)); } catch { return ""; }
+  const params = new URLSearchParams(location.search);
+  const found = params.get(name);
+  if (found === null) return "";
+  params.delete(name);
+  const rest = params.toString();
+  history.replaceState(null, "", `${location.pathname}${rest ? `?${rest}` : ""}${location.hash}`);
+  return found;
 }
 const urlToken = takeFromAddress("token");
 const classCode = (() => {

@@ -239,6 +239,70 @@ test("absurd settings are refused beside the field before running", async () => 
   await close();
 });
 
+// For every field of the form, a value the page's own reading lets through (a number, a whole
+// number where one is needed) and the core refuses, with the JSON path the core names.
+const REFUSED = [
+  ["seed", "9007199254740992", "seed"],
+  ["prediction", "0", "controller.horizon.prediction"],
+  ["control", "0", "controller.horizon.control"],
+  ["particles", "0", "controller.solver.particles"],
+  ["iterations", "0", "controller.solver.iterations"],
+  ["period", "2", "period"],
+  ["swarm_seed", "9007199254740992", "swarm_seed"],
+  ["eta_start", "5", "controller.solver.eta_start"],
+  ["eta_end", "-1", "controller.solver.eta_end"],
+  ["w_angle", "-1", "controller.weights.state.3"],
+  ["w_position", "-1", "controller.weights.state.0"],
+  ["w_increment", "0", "controller.weights.increment.0"],
+  ["w_slack", "0", "controller.weights.slack"],
+  ["cable_speed_max", "1e5", "controller.bounds.cable_speed_max"],
+  ["theta_dot_max", "2000", "controller.bounds.control_min.0"],
+  ["alpha_dot_max", "-1", "controller.bounds.control_min.1"],
+  ["increment_max", "0", "controller.bounds.increment_max.0"],
+  ["theta_max", "2e6", "controller.bounds.state_max.3"],
+  ["output_speed", "1e6", "plant.servo.output_speed"],
+  ["plant_seed", "9007199254740992", "plant_seed"],
+  ["time_constant", "11", "plant.servo.time_constant"],
+  ["backlash", "6", "plant.cable.backlash"],
+  ["orientation_noise", "60", "plant.imu.orientation_noise"],
+  ["mismatch_length", "0.9", "plant.mismatch.length"],
+  ["mismatch_radius", "-0.9", "plant.mismatch.routing_radius"],
+];
+
+test("a core error lands beside the field its JSON path names, for every field of the form", async () => {
+  const { page, errors, close } = await open();
+  await page.waitForFunction(() => document.body.dataset.state !== "running");
+  // Every field of the form is in the list (so a new field needs a case here).
+  const fields = await page.evaluate(() => [...document.querySelectorAll(".field-error")].map((e) => e.id.slice(4)).filter((id) => id !== "controllers"));
+  assert.deepEqual([...fields].sort(), REFUSED.map(([id]) => id).sort());
+  for (const [id, value, path] of REFUSED) {
+    const before = await page.inputValue(`#${id}`);
+    // As typed: the number box's own constraints (min, max, step) do not stop it.
+    await page.fill(`#${id}`, value);
+    await page.click("#run");
+    assert.equal(await page.evaluate(() => document.body.dataset.state), "idle", `${id} = ${value} ran`);
+    const problem = await page.evaluate(() => window.cdcr.problem);
+    assert.equal(problem?.path, path, `${id} = ${value}: ${JSON.stringify(problem)}`);
+    // The core's reason, beside that field and no other.
+    const shown = await page.evaluate(() => Object.fromEntries([...document.querySelectorAll(".field-error")].map((e) => [e.id.slice(4), e.textContent])));
+    assert.ok(shown[id].includes(problem.reason), `${id}: '${shown[id]}' lacks '${problem.reason}'`);
+    assert.ok(shown[id].includes(path), `${id}: '${shown[id]}' lacks '${path}'`);
+    for (const [other, text] of Object.entries(shown)) if (other !== id) assert.equal(text, "", `${id} = ${value}: a message beside ${other}`);
+    assert.equal(await page.getAttribute(`#${id}`, "aria-invalid"), "true");
+    // Run is refused, the summary beside it names the field.
+    assert.equal(await page.locator("#run-problems").isVisible(), true);
+    assert.match(await page.textContent("#run-problems"), /Not run/);
+    assert.ok((await page.textContent("[role=alert]")).includes(problem.message));
+    await page.fill(`#${id}`, before);
+  }
+  // Back to the defaults, it runs.
+  await page.click("#run");
+  await waitDone(page);
+  assert.equal(await page.locator("#run-problems").isHidden(), true);
+  assert.deepEqual(errors, []);
+  await close();
+});
+
 test("the page stays responsive during a long run", async () => {
   const { page, close } = await open();
   await page.selectOption("#task", "spiral");

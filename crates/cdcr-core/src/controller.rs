@@ -72,10 +72,10 @@ impl ControllerConfig {
     /// # Errors
     /// The first problem found, naming the parameter.
     pub fn validate(&self) -> Result<(), CoreError> {
-        self.horizon.validate()?;
-        self.weights.validate()?;
-        self.bounds.validate()?;
-        self.solver.validate()
+        self.horizon.validate().map_err(|e| e.within("horizon"))?;
+        self.weights.validate().map_err(|e| e.within("weights"))?;
+        self.bounds.validate().map_err(|e| e.within("bounds"))?;
+        self.solver.validate().map_err(|e| e.within("solver"))
     }
 }
 

@@ -48,6 +48,13 @@ impl Default for Weights {
     }
 }
 
+/// The range of each state weight (the diagonal of `B`).
+pub const STATE_WEIGHT: Range = Range::new(0.0, 1e9);
+/// The range of each increment weight (the diagonal of `C`).
+pub const INCREMENT_WEIGHT: Range = Range::new(1e-9, 1e9);
+/// The range of the slack weight `ρ`.
+pub const SLACK_WEIGHT: Range = Range::new(1e-9, 1e12);
+
 impl Weights {
     /// Checks every weight is finite and non-negative, the increment weights and `ρ` positive
     /// (so `H` is strictly convex), and none absurd (≤ 1e9).
@@ -55,13 +62,13 @@ impl Weights {
     /// # Errors
     /// [`CoreError::InvalidParameter`] naming the weight.
     pub fn validate(&self) -> Result<(), CoreError> {
-        for &w in &self.state {
-            check_range("weights.state", w, 0.0, 1e9)?;
+        for (i, &w) in self.state.iter().enumerate() {
+            STATE_WEIGHT.check_at("state", i, w)?;
         }
-        for &w in &self.increment {
-            check_range("weights.increment", w, 1e-9, 1e9)?;
+        for (i, &w) in self.increment.iter().enumerate() {
+            INCREMENT_WEIGHT.check_at("increment", i, w)?;
         }
-        check_range("weights.slack", self.slack, 1e-9, 1e12)
+        SLACK_WEIGHT.check("slack", self.slack)
     }
 }
 
@@ -93,6 +100,17 @@ pub struct Bounds {
     /// Upper bounds of the predicted state; `None` is unbounded.
     pub state_max: [Option<f64>; STATE_DIM],
 }
+
+/// The range of each lower bound of the control, rad/s.
+pub const CONTROL_MIN: Range = Range::new(-1e3, 0.0);
+/// The range of each upper bound of the control, rad/s.
+pub const CONTROL_MAX: Range = Range::new(0.0, 1e3);
+/// The range of each bound of a control increment, rad/s per step.
+pub const INCREMENT_MAX: Range = Range::new(1e-9, 1e3);
+/// The range of the cable-speed bound, cm/s (when there is one).
+pub const CABLE_SPEED_MAX: Range = Range::new(1e-6, 1e4);
+/// The range of each state bound (when there is one).
+pub const STATE_BOUND: Range = Range::new(-1e6, 1e6);
 
 /// Margin above the paper's largest bend `5π/6` that the default state bound allows, rad.
 pub const THETA_MARGIN: f64 = 0.3;
@@ -164,28 +182,29 @@ impl Bounds {
     /// [`CoreError::InvalidParameter`] naming the bound.
     pub fn validate(&self) -> Result<(), CoreError> {
         for i in 0..CONTROL_DIM {
-            check_range("bounds.control_min", self.control_min[i], -1e3, 0.0)?;
-            check_range("bounds.control_max", self.control_max[i], 0.0, 1e3)?;
-            check_range("bounds.increment_max", self.increment_max[i], 1e-9, 1e3)?;
+            CONTROL_MIN.check_at("control_min", i, self.control_min[i])?;
+            CONTROL_MAX.check_at("control_max", i, self.control_max[i])?;
+            INCREMENT_MAX.check_at("increment_max", i, self.increment_max[i])?;
         }
         if let Some(v) = self.cable_speed_max {
-            check_range("bounds.cable_speed_max", v, 1e-6, 1e4)?;
+            CABLE_SPEED_MAX.check("cable_speed_max", v)?;
         }
         for i in 0..STATE_DIM {
             if let Some(v) = self.state_min[i] {
-                check_range("bounds.state_min", v, -1e6, 1e6)?;
+                STATE_BOUND.check_at("state_min", i, v)?;
             }
             if let Some(v) = self.state_max[i] {
-                check_range("bounds.state_max", v, -1e6, 1e6)?;
+                STATE_BOUND.check_at("state_max", i, v)?;
             }
             if let (Some(lo), Some(hi)) = (self.state_min[i], self.state_max[i])
                 && lo > hi
             {
-                return Err(CoreError::InvalidParameter {
-                    name: "bounds.state_min",
-                    value: lo,
-                    reason: "exceeds the matching state_max",
-                });
+                return Err(CoreError::invalid(
+                    i.to_string(),
+                    lo,
+                    "exceeds the matching state_max",
+                )
+                .within("state_min"));
             }
         }
         Ok(())
@@ -230,8 +249,59 @@ pub fn cable_rows(routing_radius: f64, theta: f64, alpha: f64) -> [[f64; CONTROL
     [[r * c, -rt * s], [r * s, rt * c]]
 }
 
+/// The closed range `[min, max]` a finite parameter must lie in: what validation checks, and
+/// what the page's catalog shows (each range is a constant beside the validation that uses it).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Range {
+    /// Smallest value accepted.
+    pub min: f64,
+    /// Largest value accepted.
+    pub max: f64,
+}
+
+impl Range {
+    /// `[min, max]`.
+    #[must_use]
+    pub const fn new(min: f64, max: f64) -> Self {
+        Self { min, max }
+    }
+
+    /// Whether `value` is finite and within the range.
+    #[must_use]
+    pub fn contains(self, value: f64) -> bool {
+        value.is_finite() && value >= self.min && value <= self.max
+    }
+
+    /// `Ok` if `value` is within the range, else an [`CoreError::InvalidParameter`] at `path`.
+    ///
+    /// # Errors
+    /// As said.
+    pub fn check(self, path: &'static str, value: f64) -> Result<(), CoreError> {
+        check_range(path, value, self.min, self.max)
+    }
+
+    /// As [`check`](Self::check), for element `index` of the array at `path` (`path.index`).
+    ///
+    /// # Errors
+    /// As said.
+    pub fn check_at(self, path: &'static str, index: usize, value: f64) -> Result<(), CoreError> {
+        if self.contains(value) {
+            Ok(())
+        } else {
+            Err(CoreError::invalid(
+                format!("{path}.{index}"),
+                value,
+                OUT_OF_RANGE,
+            ))
+        }
+    }
+}
+
+/// The reason of a value out of its [`Range`].
+pub const OUT_OF_RANGE: &str = "out of its valid range";
+
 pub(crate) fn check_range(
-    name: &'static str,
+    path: &'static str,
     value: f64,
     lo: f64,
     hi: f64,
@@ -239,11 +309,7 @@ pub(crate) fn check_range(
     if value.is_finite() && value >= lo && value <= hi {
         Ok(())
     } else {
-        Err(CoreError::InvalidParameter {
-            name,
-            value,
-            reason: "out of its valid range",
-        })
+        Err(CoreError::invalid(path, value, OUT_OF_RANGE))
     }
 }
 
@@ -407,11 +473,11 @@ impl QpProblem {
                 && self.upper[i].is_finite()
                 && self.lower[i] <= self.upper[i])
             {
-                return Err(CoreError::InvalidParameter {
-                    name: "box",
-                    value: self.lower[i],
-                    reason: "box bounds must be finite and ordered",
-                });
+                return Err(CoreError::invalid(
+                    format!("lower.{i}"),
+                    self.lower[i],
+                    "box bounds must be finite and ordered",
+                ));
             }
         }
         Ok(())
@@ -870,10 +936,7 @@ mod tests {
         };
         assert!(matches!(
             w.validate(),
-            Err(CoreError::InvalidParameter {
-                name: "weights.slack",
-                ..
-            })
+            Err(CoreError::InvalidParameter { path, .. }) if path == "slack"
         ));
         let b = Bounds {
             increment_max: [0.0, 0.5],

@@ -106,15 +106,10 @@ impl EkfSettings {
     /// # Errors
     /// [`CoreError::InvalidParameter`] naming the setting.
     pub fn validate(&self) -> Result<(), CoreError> {
-        check_range("estimator.zupt_speed", self.zupt_speed, 0.0, 100.0)?;
-        check_range("estimator.zupt_noise", self.zupt_noise, 1e-6, 100.0)?;
-        check_range("estimator.bias_walk", self.bias_walk, 0.0, 100.0)?;
-        check_range(
-            "estimator.plane_rate_noise",
-            self.plane_rate_noise,
-            0.0,
-            100.0,
-        )
+        check_range("zupt_speed", self.zupt_speed, 0.0, 100.0)?;
+        check_range("zupt_noise", self.zupt_noise, 1e-6, 100.0)?;
+        check_range("bias_walk", self.bias_walk, 0.0, 100.0)?;
+        check_range("plane_rate_noise", self.plane_rate_noise, 0.0, 100.0)
     }
 }
 
@@ -169,24 +164,14 @@ impl FusionSettings {
     /// # Errors
     /// [`CoreError::InvalidParameter`] naming the setting.
     pub fn validate(&self) -> Result<(), CoreError> {
-        check_range("estimator.scale_prior", self.scale_prior, 0.0, 1.0)?;
-        check_range("estimator.scale_walk", self.scale_walk, 0.0, 1.0)?;
-        check_range("estimator.offset_prior", self.offset_prior, 0.0, 1.0)?;
-        check_range(
-            "estimator.offset_per_motion",
-            self.offset_per_motion,
-            0.0,
-            10.0,
-        )?;
-        check_range("estimator.offset_walk", self.offset_walk, 0.0, 1.0)?;
-        check_range("estimator.plane_noise", self.plane_noise, 0.0, 1.0)?;
-        check_range(
-            "estimator.plane_rate_noise",
-            self.plane_rate_noise,
-            0.0,
-            100.0,
-        )?;
-        check_range("estimator.gate", self.gate, 1.0, 1e3)
+        check_range("scale_prior", self.scale_prior, 0.0, 1.0)?;
+        check_range("scale_walk", self.scale_walk, 0.0, 1.0)?;
+        check_range("offset_prior", self.offset_prior, 0.0, 1.0)?;
+        check_range("offset_per_motion", self.offset_per_motion, 0.0, 10.0)?;
+        check_range("offset_walk", self.offset_walk, 0.0, 1.0)?;
+        check_range("plane_noise", self.plane_noise, 0.0, 1.0)?;
+        check_range("plane_rate_noise", self.plane_rate_noise, 0.0, 100.0)?;
+        check_range("gate", self.gate, 1.0, 1e3)
     }
 }
 
@@ -784,10 +769,7 @@ mod tests {
         });
         assert!(matches!(
             bad.validate(),
-            Err(CoreError::InvalidParameter {
-                name: "estimator.offset_walk",
-                ..
-            })
+            Err(CoreError::InvalidParameter { path, .. }) if path == "offset_walk"
         ));
     }
 }

@@ -11,7 +11,7 @@ use core::fmt::Write as _;
 use serde::{Deserialize, Serialize};
 
 use crate::controller::{Controller, ControllerConfig, TrackingController};
-use crate::cost::{Bounds, check_range};
+use crate::cost::{Bounds, Range};
 use crate::error::CoreError;
 use crate::kinematics::RobotGeometry;
 use crate::model::{Horizon, STATE_DIM};
@@ -37,6 +37,12 @@ pub const MAX_SEED: u64 = (1 << 53) - 1;
 
 /// Most control steps one experiment may have (a guard against freezing a browser tab).
 pub const MAX_STEPS: usize = 200_000;
+
+/// The range of the sampling period `T`, s.
+pub const PERIOD: Range = Range::new(1e-4, 1.0);
+
+/// The range of an experiment's duration, s (and at most [`MAX_STEPS`] periods).
+pub const DURATION: Range = Range::new(1e-4, 3600.0);
 
 /// The controller of an experiment.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -262,21 +268,21 @@ impl ExperimentConfig {
     /// The first invalid parameter.
     pub fn validate(&self) -> Result<(), CoreError> {
         if self.version != CONFIG_VERSION {
-            return Err(CoreError::InvalidParameter {
-                name: "version",
-                value: f64::from(self.version),
-                reason: "unsupported configuration version",
-            });
+            return Err(CoreError::invalid(
+                "version",
+                f64::from(self.version),
+                "unsupported configuration version",
+            ));
         }
-        check_range("period", self.period, 1e-4, 1.0)?;
-        check_range("duration", self.duration, 1e-4, 3600.0)?;
+        PERIOD.check("period", self.period)?;
+        DURATION.check("duration", self.duration)?;
         #[allow(clippy::cast_precision_loss)]
         if self.duration / self.period > MAX_STEPS as f64 {
-            return Err(CoreError::InvalidParameter {
-                name: "duration",
-                value: self.duration,
-                reason: "more than 200000 control steps",
-            });
+            return Err(CoreError::invalid(
+                "duration",
+                self.duration,
+                "more than 200000 control steps",
+            ));
         }
         for (name, seed) in [
             ("seed", Some(self.seed)),
@@ -285,17 +291,21 @@ impl ExperimentConfig {
         ] {
             if let Some(seed) = seed.filter(|&s| s > MAX_SEED) {
                 #[allow(clippy::cast_precision_loss)]
-                return Err(CoreError::InvalidParameter {
+                return Err(CoreError::invalid(
                     name,
-                    value: seed as f64,
-                    reason: "must be at most 2^53 - 1",
-                });
+                    seed as f64,
+                    "must be at most 2^53 - 1",
+                ));
             }
         }
-        self.geometry.validate()?;
-        self.task.validate(&self.geometry)?;
-        self.controller.validate()?;
-        self.plant.validate()
+        self.geometry.validate().map_err(|e| e.within("geometry"))?;
+        self.task
+            .validate(&self.geometry)
+            .map_err(|e| e.within("task"))?;
+        self.controller
+            .validate()
+            .map_err(|e| e.within("controller"))?;
+        self.plant.validate().map_err(|e| e.within("plant"))
     }
 
     /// Validates the configuration and builds what a run of it needs besides the plant: the

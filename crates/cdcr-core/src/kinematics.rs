@@ -72,22 +72,22 @@ impl RobotGeometry {
     /// # Errors
     /// [`CoreError::InvalidParameter`] naming the first offending field.
     pub fn validate(&self) -> Result<(), CoreError> {
-        positive("geometry.length", self.length)?;
-        positive("geometry.routing_radius", self.routing_radius)?;
-        positive("geometry.disk_radius", self.disk_radius)?;
+        positive("length", self.length)?;
+        positive("routing_radius", self.routing_radius)?;
+        positive("disk_radius", self.disk_radius)?;
         if self.routing_radius > self.disk_radius {
-            return Err(CoreError::InvalidParameter {
-                name: "geometry.routing_radius",
-                value: self.routing_radius,
-                reason: "must not exceed the disk radius",
-            });
+            return Err(CoreError::invalid(
+                "routing_radius",
+                self.routing_radius,
+                "must not exceed the disk radius",
+            ));
         }
         if self.disk_count < 2 {
-            return Err(CoreError::InvalidParameter {
-                name: "geometry.disk_count",
-                value: f64::from(self.disk_count),
-                reason: "a section needs at least a base and an end disk",
-            });
+            return Err(CoreError::invalid(
+                "disk_count",
+                f64::from(self.disk_count),
+                "a section needs at least a base and an end disk",
+            ));
         }
         Ok(())
     }
@@ -99,15 +99,18 @@ impl RobotGeometry {
     }
 }
 
+/// The largest dimension of a robot, cm (100 m: anything larger is a typo).
+pub const MAX_DIMENSION: f64 = 1e4;
+
 fn positive(name: &'static str, value: f64) -> Result<(), CoreError> {
-    if value.is_finite() && value > 0.0 {
+    if value.is_finite() && value > 0.0 && value <= MAX_DIMENSION {
         Ok(())
     } else {
-        Err(CoreError::InvalidParameter {
+        Err(CoreError::invalid(
             name,
             value,
-            reason: "must be finite and positive",
-        })
+            "must be finite, positive and at most 1e4 cm",
+        ))
     }
 }
 
@@ -817,10 +820,7 @@ mod tests {
         };
         assert!(matches!(
             bad.validate(),
-            Err(CoreError::InvalidParameter {
-                name: "geometry.length",
-                ..
-            })
+            Err(CoreError::InvalidParameter { path, .. }) if path == "length"
         ));
         let nan = RobotGeometry {
             routing_radius: f64::NAN,

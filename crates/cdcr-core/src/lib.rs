@@ -33,6 +33,7 @@
 //! and seed give the same bits natively and in WebAssembly. The crate's `clippy.toml` forbids the
 //! `std` versions.
 
+pub mod catalog;
 pub mod controller;
 pub mod cost;
 pub mod error;

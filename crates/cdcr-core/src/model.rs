@@ -115,7 +115,13 @@ impl Horizon {
             || self.moves() > self.prediction
             || self.prediction > MAX_PREDICTION_HORIZON
         {
+            let at_fault = if self.prediction == 0 || self.prediction > MAX_PREDICTION_HORIZON {
+                "prediction"
+            } else {
+                "control"
+            };
             return Err(CoreError::InvalidHorizon {
+                path: at_fault.into(),
                 prediction: self.prediction,
                 control: self.control,
             });
@@ -433,9 +439,18 @@ mod tests {
             Horizon::new(3, 4).validate(),
             Err(CoreError::InvalidHorizon {
                 prediction: 3,
-                control: 4
+                control: 4,
+                ..
             })
         ));
+        assert_eq!(
+            Horizon::new(3, 4).validate().unwrap_err().path(),
+            Some("control")
+        );
+        assert_eq!(
+            Horizon::new(0, 1).validate().unwrap_err().path(),
+            Some("prediction")
+        );
         assert!(Horizon::new(3, 0).validate().is_err());
         assert!(Horizon::new(100_000, 1).validate().is_err());
         // The paper's reading counts one more move: Md = 5 of Mq = 5 is 6 moves, too many.

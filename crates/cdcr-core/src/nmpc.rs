@@ -107,10 +107,10 @@ impl NmpcConfig {
     /// # Errors
     /// The first problem found, naming the parameter.
     pub fn validate(&self) -> Result<(), CoreError> {
-        self.horizon.validate()?;
-        self.weights.validate()?;
-        self.bounds.validate()?;
-        self.qpso.validate()
+        self.horizon.validate().map_err(|e| e.within("horizon"))?;
+        self.weights.validate().map_err(|e| e.within("weights"))?;
+        self.bounds.validate().map_err(|e| e.within("bounds"))?;
+        self.qpso.validate().map_err(|e| e.within("qpso"))
     }
 }
 
@@ -829,10 +829,7 @@ mod tests {
         };
         assert!(matches!(
             bad_swarm.validate(),
-            Err(CoreError::InvalidParameter {
-                name: "swarm.particles",
-                ..
-            })
+            Err(CoreError::InvalidParameter { path, .. }) if path == "qpso.particles"
         ));
         let geometry = RobotGeometry::default();
         assert!(NonlinearController::new(NmpcConfig::default(), geometry, 0.0, 0).is_err());

@@ -67,7 +67,8 @@ pub enum ShareError {
 /// else a preset with the same estimator kind (so an edited `lab-ekf` is written as changes to
 /// `lab-ekf`, never to `lab` with the fusion filter's fields left over), else `lab`. Every name
 /// in [`PlantConfig::PRESETS`] is considered.
-fn preset_name(plant: &PlantConfig) -> &'static str {
+#[must_use]
+pub fn plant_base(plant: &PlantConfig) -> &'static str {
     let presets = || {
         PlantConfig::PRESETS
             .into_iter()
@@ -82,6 +83,15 @@ fn preset_name(plant: &PlantConfig) -> &'static str {
             })
         })
         .map_or("lab", |(name, _)| name)
+}
+
+/// The plant preset `plant` equals, `None` for a modified one (what a link writes as the
+/// preset and no changes).
+#[must_use]
+pub fn plant_preset(plant: &PlantConfig) -> Option<&'static str> {
+    PlantConfig::PRESETS
+        .into_iter()
+        .find(|name| PlantConfig::preset(name).as_ref() == Some(plant))
 }
 
 /// The versions of the defaults a link may name.
@@ -135,7 +145,7 @@ fn base(
 /// ```
 #[must_use]
 pub fn to_query(config: &ExperimentConfig) -> String {
-    let plant = preset_name(&config.plant);
+    let plant = plant_base(&config.plant);
     let task = config.task.name();
     let controller = config.controller.name();
     let mut out = format!(

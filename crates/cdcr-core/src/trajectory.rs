@@ -129,27 +129,27 @@ impl Task {
         {
             if points.len() < 2 || points.len() > 1000 {
                 #[allow(clippy::cast_precision_loss)]
-                return Err(CoreError::InvalidParameter {
-                    name: "task.points",
-                    value: points.len() as f64,
-                    reason: "need between 2 and 1000 waypoints",
-                });
+                return Err(CoreError::invalid(
+                    "points",
+                    points.len() as f64,
+                    "need between 2 and 1000 waypoints",
+                ));
             }
             if !(segment_time.is_finite() && *segment_time > 0.0 && *segment_time <= 3600.0) {
-                return Err(CoreError::InvalidParameter {
-                    name: "task.segment_time",
-                    value: *segment_time,
-                    reason: "must be in (0, 3600] s",
-                });
+                return Err(CoreError::invalid(
+                    "segment_time",
+                    *segment_time,
+                    "must be in (0, 3600] s",
+                ));
             }
-            for p in points {
-                for &c in p {
+            for (i, p) in points.iter().enumerate() {
+                for (j, &c) in p.iter().enumerate() {
                     if !c.is_finite() || c.abs() > 10.0 * geometry.length {
-                        return Err(CoreError::InvalidParameter {
-                            name: "task.points",
-                            value: c,
-                            reason: "coordinates must be finite and within ten robot lengths",
-                        });
+                        return Err(CoreError::invalid(
+                            format!("points.{i}.{j}"),
+                            c,
+                            "coordinates must be finite and within ten robot lengths",
+                        ));
                     }
                 }
             }
@@ -239,36 +239,36 @@ impl ReferenceTrajectory {
     ) -> Result<Self, CoreError> {
         if lookahead > 10_000 {
             #[allow(clippy::cast_precision_loss)]
-            return Err(CoreError::InvalidParameter {
-                name: "lookahead",
-                value: lookahead as f64,
-                reason: "at most 10000 samples",
-            });
+            return Err(CoreError::invalid(
+                "lookahead",
+                lookahead as f64,
+                "at most 10000 samples",
+            ));
         }
         geometry.validate()?;
         task.validate(geometry)?;
         if !(period.is_finite() && period > 0.0 && period <= 1.0) {
-            return Err(CoreError::InvalidParameter {
-                name: "period",
-                value: period,
-                reason: "sampling period must be in (0, 1] s",
-            });
+            return Err(CoreError::invalid(
+                "period",
+                period,
+                "sampling period must be in (0, 1] s",
+            ));
         }
         if !(duration.is_finite() && duration > 0.0) {
-            return Err(CoreError::InvalidParameter {
-                name: "duration",
-                value: duration,
-                reason: "must be finite and positive",
-            });
+            return Err(CoreError::invalid(
+                "duration",
+                duration,
+                "must be finite and positive",
+            ));
         }
         let steps = libm::floor(duration / period + 1e-9);
         #[allow(clippy::cast_precision_loss)]
         if steps < 1.0 || steps >= MAX_SAMPLES as f64 {
-            return Err(CoreError::InvalidParameter {
-                name: "duration",
-                value: duration,
-                reason: "must give between 1 and 1e6 steps at the sampling period",
-            });
+            return Err(CoreError::invalid(
+                "duration",
+                duration,
+                "must give between 1 and 1e6 steps at the sampling period",
+            ));
         }
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let steps = steps as usize;

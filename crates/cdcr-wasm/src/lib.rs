@@ -2,6 +2,7 @@
 //! typed arrays and JSON strings, and turn the core's errors into `JsError`s carrying the core's
 //! message. No logic lives here; everything these functions compute, the core computes.
 
+use cdcr_core::catalog;
 use cdcr_core::experiment::{ControllerSpec, Experiment, ExperimentConfig, StepRecord};
 use cdcr_core::kinematics::{JointState, RobotGeometry, tip_position};
 use cdcr_core::plant::PlantConfig;
@@ -57,6 +58,38 @@ pub fn controller_of(json: &str) -> Result<String, JsError> {
         .controller
         .name()
         .to_owned())
+}
+
+/// What the core offers and enforces, as JSON (`cdcr_core::catalog::Catalog`): `{tasks: [{name,
+/// description, period, duration}], controllers: [{name, description, swarm, config}], plants:
+/// [{name, description, config}], ranges: [{path, min, max, integer}]}`; `swarm` is the JSON
+/// path of the controller's swarm settings (null for the exact QP), `config` the controller's
+/// or the plant's default configuration, `path` a JSON path (`controller.weights.state.3`).
+#[wasm_bindgen]
+#[must_use]
+pub fn catalog() -> String {
+    catalog::catalog().to_json()
+}
+
+/// What a JSON configuration is, as JSON: `{task, controller, plant_preset, plant_base, swarm}`
+/// (`plant_preset` null for a modified preset; `plant_base` the preset a link writes it
+/// relative to; `swarm` as in [`catalog`]).
+///
+/// # Errors
+/// An invalid configuration.
+#[wasm_bindgen(js_name = describeConfig)]
+pub fn describe_config(json: &str) -> Result<String, JsError> {
+    Ok(catalog::describe(&ExperimentConfig::from_json(json).map_err(js)?).to_json())
+}
+
+/// Validates a JSON configuration: the JSON `null` if it is valid, else `{path, value, reason,
+/// message}`, `path` the JSON path of the first invalid value (null when the JSON itself is
+/// broken), `value` that value (null if not a number), `reason` what it must satisfy,
+/// `message` the core's whole message.
+#[wasm_bindgen(js_name = validateConfig)]
+#[must_use]
+pub fn validate_config(json: &str) -> String {
+    catalog::validate_json(json).map_or_else(|| "null".to_owned(), |p| p.to_json())
 }
 
 /// The configuration of the paper's setting for a task, controller and plant preset, as JSON.

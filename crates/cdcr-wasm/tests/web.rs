@@ -8,8 +8,8 @@ use wasm_bindgen_test::wasm_bindgen_test as test;
 wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
 
 use cdcr_wasm::{
-    JsExperiment, config_to_query, controller_names, controller_of, paper_config, plant_presets,
-    query_to_config, task_names, tip_position_js,
+    JsExperiment, catalog, config_to_query, controller_names, controller_of, describe_config,
+    paper_config, plant_presets, query_to_config, task_names, tip_position_js, validate_config,
 };
 
 const GOLDEN: &str = include_str!("../../cdcr-core/tests/golden/digests.txt");
@@ -163,4 +163,61 @@ fn the_core_lists_its_tasks_controllers_and_presets() {
             );
         }
     }
+}
+
+#[test]
+fn the_catalog_lists_names_defaults_and_ranges() {
+    let json = catalog();
+    for name in task_names()
+        .iter()
+        .chain(&controller_names())
+        .chain(&plant_presets())
+    {
+        assert!(json.contains(&format!("\"name\":\"{name}\"")), "{name}");
+    }
+    // The ranges by JSON path, as validation enforces them.
+    assert!(
+        json.contains(
+            r#"{"path":"controller.solver.eta_start","min":1e-6,"max":2.0,"integer":false}"#
+        ),
+        "{json}"
+    );
+    assert!(json.contains(r#""path":"controller.weights.state.3""#));
+    assert!(json.contains(r#""path":"plant.servo.time_constant""#));
+    assert!(json.contains(r#""swarm":"controller.qpso""#));
+}
+
+#[test]
+fn describe_names_the_controller_and_the_preset() {
+    let json = paper_config("spiral", "pso-mpc", "lab-ekf", 2)
+        .map_err(|_| ())
+        .expect("known names");
+    let described = describe_config(&json).map_err(|_| ()).expect("valid");
+    assert_eq!(
+        described,
+        r#"{"task":"spiral","controller":"pso-mpc","plant_preset":"lab-ekf","plant_base":"lab-ekf","swarm":"controller.solver"}"#
+    );
+    let edited = json.replacen("\"backlash\": 0.05", "\"backlash\": 0.07", 1);
+    assert_ne!(edited, json);
+    let described = describe_config(&edited).map_err(|_| ()).expect("valid");
+    assert!(
+        described.contains(r#""plant_preset":null,"plant_base":"lab-ekf""#),
+        "{described}"
+    );
+    assert!(describe_config("{").is_err());
+}
+
+#[test]
+fn validate_names_the_json_path_value_and_reason() {
+    let json = paper_config("circle", "qpso-mpc", "lab", 0)
+        .map_err(|_| ())
+        .expect("known names");
+    assert_eq!(validate_config(&json), "null");
+    let bad = json.replacen("\"eta_start\": 1.0", "\"eta_start\": 5.0", 1);
+    assert_ne!(bad, json);
+    assert_eq!(
+        validate_config(&bad),
+        r#"{"path":"controller.solver.eta_start","value":5.0,"reason":"out of its valid range","message":"invalid configuration: invalid controller.solver.eta_start = 5: out of its valid range"}"#
+    );
+    assert!(validate_config("{").starts_with(r#"{"path":null,"value":null,"#));
 }

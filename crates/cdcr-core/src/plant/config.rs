@@ -8,7 +8,7 @@ use core::f64::consts::TAU;
 
 use serde::{Deserialize, Serialize};
 
-use crate::cost::check_range;
+use crate::cost::{Range, check_range};
 use crate::error::CoreError;
 use crate::estimate::{EkfSettings, EstimatorConfig, FusionSettings, SensorModel};
 
@@ -314,6 +314,17 @@ impl ImuConfig {
     }
 }
 
+/// The range of a geometry mismatch (`mismatch.length`, `mismatch.routing_radius`), a fraction.
+pub const MISMATCH: Range = Range::new(-0.5, 0.5);
+/// The range of the servo's time constant, s.
+pub const TIME_CONSTANT: Range = Range::new(0.0, 10.0);
+/// The range of a servo speed limit (`motor_speed`, `output_speed`, when given), rpm.
+pub const SERVO_SPEED: Range = Range::new(1e-3, 1e5);
+/// The range of the cable backlash, cm.
+pub const BACKLASH: Range = Range::new(0.0, 5.0);
+/// The range of the IMU's orientation noise, rad.
+pub const ORIENTATION_NOISE: Range = Range::new(0.0, 0.5);
+
 impl PlantConfig {
     /// The robot exactly as the controller models it: no mismatch, servos that follow exactly,
     /// no play, no disturbance, a perfect IMU, the exact state as the measurement. A run on it
@@ -411,20 +422,15 @@ impl PlantConfig {
     pub fn validate(&self) -> Result<(), CoreError> {
         check_range("substep", self.substep, 1e-5, 0.01)?;
         check_range("rest_time", self.rest_time, 0.0, 60.0)?;
-        check_range("mismatch.length", self.mismatch.length, -0.5, 0.5)?;
-        check_range(
-            "mismatch.routing_radius",
-            self.mismatch.routing_radius,
-            -0.5,
-            0.5,
-        )?;
+        MISMATCH.check("mismatch.length", self.mismatch.length)?;
+        MISMATCH.check("mismatch.routing_radius", self.mismatch.routing_radius)?;
         let servo = &self.servo;
-        check_range("servo.time_constant", servo.time_constant, 0.0, 10.0)?;
+        TIME_CONSTANT.check("servo.time_constant", servo.time_constant)?;
         if let Some(rpm) = servo.motor_speed {
-            check_range("servo.motor_speed", rpm, 1e-3, 1e5)?;
+            SERVO_SPEED.check("servo.motor_speed", rpm)?;
         }
         if let Some(rpm) = servo.output_speed {
-            check_range("servo.output_speed", rpm, 1e-3, 1e5)?;
+            SERVO_SPEED.check("servo.output_speed", rpm)?;
         }
         check_range("servo.reduction", servo.reduction, 1e-2, 1e4)?;
         check_range("servo.spool_radius", servo.spool_radius, 1e-2, 100.0)?;
@@ -434,7 +440,7 @@ impl PlantConfig {
             0.0,
             1.0,
         )?;
-        check_range("cable.backlash", self.cable.backlash, 0.0, 5.0)?;
+        BACKLASH.check("cable.backlash", self.cable.backlash)?;
         check_range(
             "disturbance.amplitude",
             self.disturbance.amplitude,
@@ -449,7 +455,7 @@ impl PlantConfig {
         )?;
         let imu = &self.imu;
         check_range("imu.rate", imu.rate, 1.0, 1e5)?;
-        check_range("imu.orientation_noise", imu.orientation_noise, 0.0, 0.5)?;
+        ORIENTATION_NOISE.check("imu.orientation_noise", imu.orientation_noise)?;
         check_range(
             "imu.orientation_correlation_time",
             imu.orientation_correlation_time,
@@ -458,7 +464,7 @@ impl PlantConfig {
         )?;
         check_range("imu.acceleration_noise", imu.acceleration_noise, 0.0, 1e4)?;
         check_range("imu.acceleration_bias", imu.acceleration_bias, 0.0, 1e4)?;
-        self.estimator.validate()
+        self.estimator.validate().map_err(|e| e.within("estimator"))
     }
 }
 
@@ -529,9 +535,9 @@ mod tests {
         assert_eq!(unlimited.servo.motor_speed, None);
     }
 
-    fn rejected(config: &PlantConfig) -> &'static str {
+    fn rejected(config: &PlantConfig) -> String {
         match config.validate() {
-            Err(CoreError::InvalidParameter { name, .. }) => name,
+            Err(CoreError::InvalidParameter { path, .. }) => path.into_owned(),
             other => panic!("expected a rejection, got {other:?}"),
         }
     }

@@ -214,11 +214,11 @@ impl SimulatedPlant {
             ..nominal
         };
         if truth.validate().is_err() {
-            return Err(CoreError::InvalidParameter {
-                name: "mismatch.routing_radius",
-                value: config.mismatch.routing_radius,
-                reason: "puts the true routing radius outside the disk",
-            });
+            return Err(CoreError::invalid(
+                "mismatch.routing_radius",
+                config.mismatch.routing_radius,
+                "puts the true routing radius outside the disk",
+            ));
         }
         let sensors = config.imu.sensor_model();
         let estimator = match &config.estimator {
@@ -927,10 +927,7 @@ mod tests {
         // 1.5 cm · 1.4 = 2.1 cm, outside the 2 cm disk.
         assert!(matches!(
             SimulatedPlant::new(&wide, RobotGeometry::default(), 1),
-            Err(CoreError::InvalidParameter {
-                name: "mismatch.routing_radius",
-                ..
-            })
+            Err(CoreError::InvalidParameter { path, .. }) if path == "mismatch.routing_radius"
         ));
         let bad_geometry = RobotGeometry {
             length: 0.0,

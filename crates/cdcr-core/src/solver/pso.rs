@@ -47,9 +47,9 @@ impl PsoSettings {
     /// [`CoreError::InvalidParameter`] naming the setting.
     pub fn validate(&self) -> Result<(), CoreError> {
         self.swarm.validate()?;
-        check_range("pso.inertia", self.inertia, 0.0, 1.5)?;
-        check_range("pso.cognitive", self.cognitive, 0.0, 4.0)?;
-        check_range("pso.social", self.social, 0.0, 4.0)
+        check_range("inertia", self.inertia, 0.0, 1.5)?;
+        check_range("cognitive", self.cognitive, 0.0, 4.0)?;
+        check_range("social", self.social, 0.0, 4.0)
     }
 }
 

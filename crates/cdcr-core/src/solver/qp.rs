@@ -139,15 +139,15 @@ impl QpSettings {
     /// # Errors
     /// [`CoreError::InvalidParameter`] naming the setting.
     pub fn validate(&self) -> Result<(), CoreError> {
-        check_range("qp.tolerance", self.tolerance, 1e-14, 1e-2)?;
+        check_range("tolerance", self.tolerance, 1e-14, 1e-2)?;
         check_range(
-            "qp.max_iterations",
+            "max_iterations",
             f64::from(self.max_iterations),
             1.0,
             1000.0,
         )?;
         check_range(
-            "qp.active_set_iterations",
+            "active_set_iterations",
             f64::from(self.active_set_iterations),
             1.0,
             10_000.0,

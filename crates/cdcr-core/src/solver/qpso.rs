@@ -12,7 +12,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::cost::check_range;
+use crate::cost::Range;
 use crate::error::CoreError;
 
 use super::rng::{NaturalLog, SwarmRng};
@@ -41,6 +41,9 @@ impl Default for QpsoSettings {
     }
 }
 
+/// The range of `η` at the start and at the end of a step's generations.
+pub const ETA: Range = Range::new(1e-6, 2.0);
+
 impl QpsoSettings {
     /// Checks the budget and `0 < η ≤ 2` at both ends (QPSO diverges for `η` much above 1.78).
     ///
@@ -48,8 +51,8 @@ impl QpsoSettings {
     /// [`CoreError::InvalidParameter`] naming the setting.
     pub fn validate(&self) -> Result<(), CoreError> {
         self.swarm.validate()?;
-        check_range("qpso.eta_start", self.eta_start, 1e-6, 2.0)?;
-        check_range("qpso.eta_end", self.eta_end, 1e-6, 2.0)
+        ETA.check("eta_start", self.eta_start)?;
+        ETA.check("eta_end", self.eta_end)
     }
 
     /// `η` at generation `t` of `iterations` (eq 28's schedule).

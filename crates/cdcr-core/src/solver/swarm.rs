@@ -16,7 +16,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::cost::{LinearRows, QpProblem, check_range};
+use crate::cost::{LinearRows, QpProblem, Range, check_range};
 use crate::error::CoreError;
 
 use super::rng::SwarmRng;
@@ -52,6 +52,10 @@ impl Default for SwarmSettings {
     }
 }
 
+/// The range of a swarm's particles and of its iterations per step (whole numbers).
+#[allow(clippy::cast_precision_loss)]
+pub const SWARM_SIZE: Range = Range::new(1.0, MAX_SWARM_SIZE as f64);
+
 impl SwarmSettings {
     /// Checks `1 ≤ N ≤ 10000`, `1 ≤ iterations ≤ 10000`, `N·iterations ≤ 10⁶` and `μ > 0`.
     ///
@@ -60,18 +64,16 @@ impl SwarmSettings {
     pub fn validate(&self) -> Result<(), CoreError> {
         #[allow(clippy::cast_precision_loss)]
         let (n, it) = (self.particles as f64, self.iterations as f64);
-        #[allow(clippy::cast_precision_loss)]
-        let max = MAX_SWARM_SIZE as f64;
-        check_range("swarm.particles", n, 1.0, max)?;
-        check_range("swarm.iterations", it, 1.0, max)?;
+        SWARM_SIZE.check("particles", n)?;
+        SWARM_SIZE.check("iterations", it)?;
         if n * it > 1e6 {
-            return Err(CoreError::InvalidParameter {
-                name: "swarm.particles",
-                value: n,
-                reason: "particles × iterations must not exceed 1e6 per step",
-            });
+            return Err(CoreError::invalid(
+                "particles",
+                n,
+                "particles × iterations must not exceed 1e6 per step",
+            ));
         }
-        check_range("swarm.penalty", self.penalty, 1e-9, 1e15)
+        check_range("penalty", self.penalty, 1e-9, 1e15)
     }
 }
 
