@@ -10,7 +10,8 @@ use cdcr_rig::error::DecodeError;
 use cdcr_rig::frame::CanFrame;
 use cdcr_rig::servo::cia402::{
     CanOpenMessage, DriveState, Emergency, Heartbeat, Nmt, NmtCommand, NmtState, NodeId,
-    SdoRequest, SdoResponse, SdoValue, SyncMessage, controlword, emergency_text, sdo_abort_text,
+    ObjectAddress, SdoRequest, SdoResponse, SdoResponseKind, SdoValue, SyncMessage, controlword,
+    emergency_text, sdo_abort_text,
 };
 
 fn f(id: u32, data: &[u8]) -> CanFrame {
@@ -220,51 +221,36 @@ fn sdo_expedited_downloads() {
     let n = node(2);
     let cases = [
         (
-            SdoRequest::Download {
-                index: 0x607A,
-                subindex: 0,
-                value: SdoValue::from_u32(0x1234_5678),
-            },
+            SdoRequest::download(
+                ObjectAddress::new(0x607A, 0),
+                SdoValue::from_u32(0x1234_5678),
+            ),
             [0x23, 0x7A, 0x60, 0x00, 0x78, 0x56, 0x34, 0x12],
         ),
         (
-            SdoRequest::Download {
-                index: 0x607A,
-                subindex: 0,
-                value: SdoValue::from_i32(-2),
-            },
+            SdoRequest::download(ObjectAddress::new(0x607A, 0), SdoValue::from_i32(-2)),
             [0x23, 0x7A, 0x60, 0x00, 0xFE, 0xFF, 0xFF, 0xFF],
         ),
         (
-            SdoRequest::Download {
-                index: 0x1017,
-                subindex: 0,
-                value: SdoValue::from_u16(20),
-            },
+            SdoRequest::download(ObjectAddress::new(0x1017, 0), SdoValue::from_u16(20)),
             [0x2B, 0x17, 0x10, 0x00, 0x14, 0x00, 0x00, 0x00],
         ),
         (
-            SdoRequest::Download {
-                index: 0x6060,
-                subindex: 0,
-                value: SdoValue::from_i8(1),
-            },
+            SdoRequest::download(ObjectAddress::new(0x6060, 0), SdoValue::from_i8(1)),
             [0x2F, 0x60, 0x60, 0x00, 0x01, 0x00, 0x00, 0x00],
         ),
         (
-            SdoRequest::Download {
-                index: 0x2000,
-                subindex: 1,
-                value: SdoValue::from_bytes(&[1, 2, 3]).unwrap(),
-            },
+            SdoRequest::download(
+                ObjectAddress::new(0x2000, 1),
+                SdoValue::from_bytes(&[1, 2, 3]).unwrap(),
+            ),
             [0x27, 0x00, 0x20, 0x01, 0x01, 0x02, 0x03, 0x00],
         ),
         (
-            SdoRequest::Download {
-                index: 0x1017,
-                subindex: 0,
-                value: SdoValue::size_not_indicated([0x14, 0, 0, 0]),
-            },
+            SdoRequest::download(
+                ObjectAddress::new(0x1017, 0),
+                SdoValue::size_not_indicated([0x14, 0, 0, 0]),
+            ),
             [0x22, 0x17, 0x10, 0x00, 0x14, 0x00, 0x00, 0x00],
         ),
     ];
@@ -278,10 +264,7 @@ fn sdo_expedited_downloads() {
 #[test]
 fn sdo_download_response() {
     let golden = f(0x582, &[0x60, 0x7A, 0x60, 0x00, 0x00, 0x00, 0x00, 0x00]);
-    let response = SdoResponse::Downloaded {
-        index: 0x607A,
-        subindex: 0,
-    };
+    let response = SdoResponse::downloaded(ObjectAddress::new(0x607A, 0));
     assert_eq!(response.encode(node(2)).unwrap(), golden);
     assert_eq!(SdoResponse::decode(&golden).unwrap(), (node(2), response));
 }
@@ -289,10 +272,7 @@ fn sdo_download_response() {
 #[test]
 fn sdo_upload_request() {
     let golden = f(0x602, &[0x40, 0x41, 0x60, 0x00, 0x00, 0x00, 0x00, 0x00]);
-    let request = SdoRequest::Upload {
-        index: 0x6041,
-        subindex: 0,
-    };
+    let request = SdoRequest::upload(ObjectAddress::new(0x6041, 0));
     assert_eq!(request.encode(node(2)).unwrap(), golden);
     assert_eq!(SdoRequest::decode(&golden).unwrap(), (node(2), request));
 }
@@ -302,15 +282,11 @@ fn sdo_upload_responses() {
     let n = node(2);
     // Statusword 0x0237: OPERATION ENABLED, voltage enabled, remote.
     let golden = f(0x582, &[0x4B, 0x41, 0x60, 0x00, 0x37, 0x02, 0x00, 0x00]);
-    let response = SdoResponse::Uploaded {
-        index: 0x6041,
-        subindex: 0,
-        value: SdoValue::from_u16(0x0237),
-    };
+    let response = SdoResponse::uploaded(ObjectAddress::new(0x6041, 0), SdoValue::from_u16(0x0237));
     assert_eq!(response.encode(n).unwrap(), golden);
     let (_, decoded) = SdoResponse::decode(&golden).unwrap();
     assert_eq!(decoded, response);
-    let SdoResponse::Uploaded { value, .. } = decoded else {
+    let SdoResponseKind::Uploaded(value) = decoded.kind else {
         unreachable!()
     };
     assert_eq!(value.to_u16(), Some(0x0237));
@@ -322,21 +298,14 @@ fn sdo_upload_responses() {
 
     // Position actual -131072 counts (0xFFFE0000).
     let golden = f(0x582, &[0x43, 0x64, 0x60, 0x00, 0x00, 0x00, 0xFE, 0xFF]);
-    let response = SdoResponse::Uploaded {
-        index: 0x6064,
-        subindex: 0,
-        value: SdoValue::from_i32(-131_072),
-    };
+    let response =
+        SdoResponse::uploaded(ObjectAddress::new(0x6064, 0), SdoValue::from_i32(-131_072));
     assert_eq!(response.encode(n).unwrap(), golden);
     assert_eq!(SdoResponse::decode(&golden).unwrap(), (n, response));
 
     // Mode display 1, one byte.
     let golden = f(0x582, &[0x4F, 0x61, 0x60, 0x00, 0x01, 0x00, 0x00, 0x00]);
-    let response = SdoResponse::Uploaded {
-        index: 0x6061,
-        subindex: 0,
-        value: SdoValue::from_i8(1),
-    };
+    let response = SdoResponse::uploaded(ObjectAddress::new(0x6061, 0), SdoValue::from_i8(1));
     assert_eq!(response.encode(n).unwrap(), golden);
     assert_eq!(SdoResponse::decode(&golden).unwrap(), (n, response));
 
@@ -345,18 +314,17 @@ fn sdo_upload_responses() {
     let (_, decoded) = SdoResponse::decode(&golden).unwrap();
     assert_eq!(
         decoded,
-        SdoResponse::Uploaded {
-            index: 0x2000,
-            subindex: 2,
-            value: SdoValue::from_bytes(&[0x0A, 0x0B, 0x0C]).unwrap(),
-        }
+        SdoResponse::uploaded(
+            ObjectAddress::new(0x2000, 2),
+            SdoValue::from_bytes(&[0x0A, 0x0B, 0x0C]).unwrap()
+        )
     );
     assert_eq!(decoded.encode(n).unwrap(), golden);
 
     // Size not indicated (0x42): the reader takes the object's width.
     let golden = f(0x582, &[0x42, 0x41, 0x60, 0x00, 0x50, 0x02, 0x00, 0x00]);
     let (_, decoded) = SdoResponse::decode(&golden).unwrap();
-    let SdoResponse::Uploaded { value, .. } = decoded else {
+    let SdoResponseKind::Uploaded(value) = decoded.kind else {
         panic!("{decoded:?}")
     };
     assert_eq!(value.size(), None);
@@ -370,20 +338,12 @@ fn sdo_aborts_both_directions() {
     let n = node(2);
     // Server: object 0x2000 does not exist (0x06020000).
     let golden = f(0x582, &[0x80, 0x00, 0x20, 0x00, 0x00, 0x00, 0x02, 0x06]);
-    let response = SdoResponse::Abort {
-        index: 0x2000,
-        subindex: 0,
-        code: 0x0602_0000,
-    };
+    let response = SdoResponse::abort(ObjectAddress::new(0x2000, 0), 0x0602_0000);
     assert_eq!(response.encode(n).unwrap(), golden);
     assert_eq!(SdoResponse::decode(&golden).unwrap(), (n, response));
     // Client: SDO protocol timed out (0x05040000).
     let golden = f(0x602, &[0x80, 0x7A, 0x60, 0x00, 0x00, 0x00, 0x04, 0x05]);
-    let request = SdoRequest::Abort {
-        index: 0x607A,
-        subindex: 0,
-        code: 0x0504_0000,
-    };
+    let request = SdoRequest::abort(ObjectAddress::new(0x607A, 0), 0x0504_0000);
     assert_eq!(request.encode(n).unwrap(), golden);
     assert_eq!(SdoRequest::decode(&golden).unwrap(), (n, request));
 }
@@ -477,11 +437,7 @@ fn controlword_writes() {
         ),
     ];
     for (cw, byte) in cases {
-        let request = SdoRequest::Download {
-            index: 0x6040,
-            subindex: 0,
-            value: SdoValue::from_u16(cw),
-        };
+        let request = SdoRequest::download(ObjectAddress::new(0x6040, 0), SdoValue::from_u16(cw));
         assert_eq!(
             request.encode(n).unwrap(),
             f(0x601, &[0x2B, 0x40, 0x60, 0x00, byte, 0x00, 0x00, 0x00]),
@@ -505,7 +461,7 @@ fn statusword_read_replies_decode_to_states() {
     for ([lo, hi], state) in cases {
         let frame = f(0x581, &[0x4B, 0x41, 0x60, 0x00, lo, hi, 0x00, 0x00]);
         let (_, response) = SdoResponse::decode(&frame).unwrap();
-        let SdoResponse::Uploaded { value, .. } = response else {
+        let SdoResponseKind::Uploaded(value) = response.kind else {
             panic!("{response:?}")
         };
         let sw = value.to_u16().unwrap();

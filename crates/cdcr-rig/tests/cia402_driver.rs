@@ -7,15 +7,15 @@
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use cdcr_rig::bus::{CanBus, VirtualBus, VirtualEndpoint};
+use cdcr_rig::bus::{CanBus, VirtualBus, VirtualEndpoint, VirtualNode};
 use cdcr_rig::error::RigError;
 use cdcr_rig::frame::CanFrame;
 use cdcr_rig::servo::Actuator;
 use cdcr_rig::servo::cia402::{
     Cia402Config, Cia402Servo, DriveState, NmtCommand, SdoValue, VelocityUnit,
 };
+use cdcr_rig::sim::SimServo;
 use cdcr_rig::sim::cia402_drive::SimCia402Drive;
-use cdcr_rig::sim::{SimNode, SimServo};
 
 struct Rig {
     bus: VirtualBus,
@@ -29,7 +29,7 @@ impl Rig {
     fn new(config: Cia402Config) -> Self {
         let bus = VirtualBus::new();
         let drive = Arc::new(Mutex::new(SimCia402Drive::new(&config)));
-        let node: Arc<Mutex<dyn SimNode>> = drive.clone();
+        let node: Arc<Mutex<dyn VirtualNode>> = drive.clone();
         bus.attach(node);
         let servo = Cia402Servo::new(bus.endpoint(), config).unwrap();
         Self {
@@ -549,7 +549,7 @@ fn two_drives_share_a_bus() {
         .iter()
         .map(|&n| {
             let drive = Arc::new(Mutex::new(SimCia402Drive::new(&Cia402Config::for_node(n))));
-            let node: Arc<Mutex<dyn SimNode>> = drive.clone();
+            let node: Arc<Mutex<dyn VirtualNode>> = drive.clone();
             bus.attach(node);
             drive
         })
@@ -612,7 +612,7 @@ fn sdo_aborts_carry_the_code_and_its_text() {
 /// Answers every SDO upload on node 1 with four bytes of 0x0237, whatever the object.
 struct WideReplies;
 
-impl SimNode for WideReplies {
+impl VirtualNode for WideReplies {
     fn on_frame(&mut self, frame: &CanFrame, out: &mut Vec<CanFrame>) {
         if frame.id() == 0x601 && frame.data().first() == Some(&0x40) {
             let d = frame.data();
@@ -700,7 +700,7 @@ fn torque_actual_is_the_load_where_the_drive_has_it_and_current_actual_where_not
     let drive = Arc::new(Mutex::new(
         SimCia402Drive::new(&config()).with_torque_actual(),
     ));
-    let node: Arc<Mutex<dyn SimNode>> = drive.clone();
+    let node: Arc<Mutex<dyn VirtualNode>> = drive.clone();
     bus.attach(node);
     let mut servo = Cia402Servo::new(bus.endpoint(), config()).unwrap();
     let mut sniffer = bus.endpoint();
@@ -734,7 +734,7 @@ fn torque_actual_is_the_load_where_the_drive_has_it_and_current_actual_where_not
             .with_torque_actual()
             .without(&[0x6075]),
     ));
-    let node: Arc<Mutex<dyn SimNode>> = drive.clone();
+    let node: Arc<Mutex<dyn VirtualNode>> = drive.clone();
     bus.attach(node);
     let mut servo = Cia402Servo::new(bus.endpoint(), config()).unwrap();
     servo.enable().unwrap();

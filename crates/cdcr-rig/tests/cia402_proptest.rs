@@ -10,15 +10,15 @@ use std::sync::{Arc, Mutex};
 use proptest::prelude::*;
 use proptest::strategy::ValueTree;
 
-use cdcr_rig::bus::VirtualBus;
+use cdcr_rig::bus::{VirtualBus, VirtualNode};
 use cdcr_rig::frame::CanFrame;
 use cdcr_rig::servo::Actuator;
 use cdcr_rig::servo::cia402::{
     CanOpenMessage, Cia402Config, Cia402Servo, DriveState, Emergency, Heartbeat, Nmt, NmtCommand,
-    NmtState, NodeId, SdoRequest, SdoResponse, SdoValue, SyncMessage,
+    NmtState, NodeId, ObjectAddress, SdoRequest, SdoResponse, SdoValue, SyncMessage,
 };
+use cdcr_rig::sim::SimServo;
 use cdcr_rig::sim::cia402_drive::SimCia402Drive;
-use cdcr_rig::sim::{SimNode, SimServo};
 
 /// Any frame, with identifiers biased toward node 1's and the broadcast ones.
 fn any_frame() -> impl Strategy<Value = CanFrame> {
@@ -156,19 +156,20 @@ proptest! {
         value in value(),
         code in any::<u32>(),
     ) {
+        let object = ObjectAddress::new(index, subindex);
         for request in [
-            SdoRequest::Download { index, subindex, value },
-            SdoRequest::Upload { index, subindex },
-            SdoRequest::Abort { index, subindex, code },
+            SdoRequest::download(object, value),
+            SdoRequest::upload(object),
+            SdoRequest::abort(object, code),
         ] {
             let frame = request.encode(n).unwrap();
             prop_assert_eq!(frame.len(), 8);
             prop_assert_eq!(SdoRequest::decode(&frame).unwrap(), (n, request));
         }
         for response in [
-            SdoResponse::Downloaded { index, subindex },
-            SdoResponse::Uploaded { index, subindex, value },
-            SdoResponse::Abort { index, subindex, code },
+            SdoResponse::downloaded(object),
+            SdoResponse::uploaded(object, value),
+            SdoResponse::abort(object, code),
         ] {
             let frame = response.encode(n).unwrap();
             prop_assert_eq!(SdoResponse::decode(&frame).unwrap(), (n, response));
@@ -275,7 +276,7 @@ fn the_driver_survives_random_traffic_around_a_real_drive() {
     // working exchange (kept off node 1's NMT and SDO ids, which would change the drive).
     let bus = VirtualBus::new();
     let drive = Arc::new(Mutex::new(SimCia402Drive::new(&Cia402Config::for_node(1))));
-    let node: Arc<Mutex<dyn SimNode>> = drive.clone();
+    let node: Arc<Mutex<dyn VirtualNode>> = drive.clone();
     bus.attach(node);
     let mut servo = Cia402Servo::new(bus.endpoint(), Cia402Config::for_node(1)).unwrap();
     servo.enable().unwrap();

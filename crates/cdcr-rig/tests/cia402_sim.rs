@@ -7,11 +7,11 @@
 
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use cdcr_rig::bus::{CanBus, VirtualBus, VirtualEndpoint};
+use cdcr_rig::bus::{CanBus, VirtualBus, VirtualEndpoint, VirtualNode};
 use cdcr_rig::frame::CanFrame;
 use cdcr_rig::servo::cia402::{Cia402Config, DriveState, NmtState};
+use cdcr_rig::sim::SimServo;
 use cdcr_rig::sim::cia402_drive::SimCia402Drive;
-use cdcr_rig::sim::{SimNode, SimServo};
 
 const NODE: u8 = 5;
 /// Counts per turn in these tests (a round number makes the hand-written bytes readable).
@@ -35,7 +35,7 @@ impl Rig {
     fn with(config: Cia402Config) -> Self {
         let bus = VirtualBus::new();
         let drive = Arc::new(Mutex::new(SimCia402Drive::new(&config)));
-        let node: Arc<Mutex<dyn SimNode>> = drive.clone();
+        let node: Arc<Mutex<dyn VirtualNode>> = drive.clone();
         bus.attach(node);
         let host = bus.endpoint();
         let mut rig = Self { bus, host, drive };

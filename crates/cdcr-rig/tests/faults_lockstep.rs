@@ -8,7 +8,7 @@
 use cdcr_core::experiment::{ControllerSpec, ExperimentConfig, Planner, run};
 use cdcr_core::plant::PlantConfig;
 use cdcr_core::trajectory::Task;
-use cdcr_rig::bus::{CanBus, VirtualBus};
+use cdcr_rig::bus::{CanBus, VirtualBus, VirtualNode};
 use cdcr_rig::frame::CanFrame;
 use cdcr_rig::rig::{FaultKind, Rig, RigEvent, StopReport};
 use cdcr_rig::run::{RigRun, accept_all};
@@ -17,8 +17,8 @@ use cdcr_rig::select::{
 };
 use cdcr_rig::servo::StopLevel;
 use cdcr_rig::servo::cia402::{Cia402Config, DriveState};
+use cdcr_rig::sim::SimServo;
 use cdcr_rig::sim::cia402_drive::SimCia402Drive;
-use cdcr_rig::sim::{SimNode, SimServo};
 
 const PERIOD: f64 = 0.02;
 
@@ -148,7 +148,7 @@ fn the_simulated_drive_stops_by_itself_within_its_consumer_time_and_not_before()
     let mut host = bus.endpoint();
     let config = Cia402Config::for_node(1);
     let drive = std::sync::Arc::new(std::sync::Mutex::new(SimCia402Drive::new(&config)));
-    let node: std::sync::Arc<std::sync::Mutex<dyn SimNode>> = drive.clone();
+    let node: std::sync::Arc<std::sync::Mutex<dyn VirtualNode>> = drive.clone();
     bus.attach(node);
     let mut servo =
         cdcr_rig::servo::cia402::Cia402Servo::new(bus.endpoint(), config.clone()).unwrap();

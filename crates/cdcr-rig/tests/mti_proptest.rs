@@ -6,13 +6,13 @@ use std::sync::{Arc, Mutex};
 
 use cdcr_core::estimate::ImuSample;
 use cdcr_rig::CanFrame;
-use cdcr_rig::bus::VirtualBus;
+use cdcr_rig::bus::{VirtualBus, VirtualNode};
 use cdcr_rig::imu::mti::{
     ByteOrder, MtiAssembler, MtiCodec, MtiConfig, MtiImu, MtiMessage, MtiMessageKind,
 };
 use cdcr_rig::imu::{ImuDriver, ImuMounting};
+use cdcr_rig::sim::SimImu;
 use cdcr_rig::sim::mti::SimMti;
-use cdcr_rig::sim::{SimImu, SimNode};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
 

@@ -14,7 +14,7 @@ use cdcr_rig::imu::mti::{ByteOrder, MtiConfig};
 use cdcr_rig::probe::{BusLayout, BusReport, BusRole, ProbeOptions, ProbeReport, Prober, Severity};
 use cdcr_rig::select::{RigConfig, ServoProtocol};
 use cdcr_rig::servo::Spool;
-use cdcr_rig::servo::cia402::{Cia402Config, SdoRequest};
+use cdcr_rig::servo::cia402::{Cia402Config, SdoRequest, SdoRequestKind};
 use cdcr_rig::servo::sca::{Request, ScaCodec, ScaConfig};
 use cdcr_rig::sim::SimServo;
 use cdcr_rig::sim::cia402_drive::SimCia402Drive;
@@ -79,7 +79,13 @@ fn is_read(protocol: ServoProtocol, frame: &CanFrame) -> bool {
         }
         ServoProtocol::Cia402 => matches!(
             SdoRequest::decode(frame),
-            Ok((_, SdoRequest::Upload { .. }))
+            Ok((
+                _,
+                SdoRequest {
+                    kind: SdoRequestKind::Upload,
+                    ..
+                }
+            ))
         ),
     }
 }

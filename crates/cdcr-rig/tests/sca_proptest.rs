@@ -4,10 +4,9 @@
 use std::sync::{Arc, Mutex};
 
 use cdcr_rig::CanFrame;
-use cdcr_rig::bus::VirtualBus;
+use cdcr_rig::bus::{VirtualBus, VirtualNode};
 use cdcr_rig::servo::Actuator;
 use cdcr_rig::servo::sca::{AlarmBits, Mode, Reply, Request, ScaConfig, ScaServo};
-use cdcr_rig::sim::SimNode;
 use cdcr_rig::sim::sca_servo::SimScaServo;
 use proptest::prelude::*;
 

@@ -310,7 +310,7 @@ fn shutdown_closes_the_clients() {
 /// Answers a request on 0x601 with the same bytes on 0x581, and sends 0x701 each tick.
 struct Responder;
 
-impl cdcr_rig::sim::SimNode for Responder {
+impl cdcr_rig::bus::VirtualNode for Responder {
     fn on_frame(&mut self, frame: &CanFrame, out: &mut Vec<CanFrame>) {
         if frame.id() == 0x601 {
             out.push(CanFrame::new(0x581, frame.data()).expect("a valid reply"));

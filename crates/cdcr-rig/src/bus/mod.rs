@@ -1,7 +1,8 @@
 //! The CAN transports behind one trait.
 //!
-//! - [`virtual_bus`]: an in-process bus with any number of endpoints and simulated devices
-//!   ([`crate::sim`]) attached; what the tests and `--rig sim` use.
+//! - [`virtual_bus`]: an in-process bus with any number of endpoints and devices attached
+//!   ([`VirtualNode`]: the simulated ones of [`crate::sim`]); what the tests and `--rig sim`
+//!   use.
 //! - [`socketcand`]: a client of the socketcand daemon (CAN over TCP, so a bridge can reach a
 //!   bus on another host), and a server that exposes any [`CanBus`] the same way.
 //! - [`socketcan`]: Linux SocketCAN through the `socketcan` crate (the robot PC's `can0`).
@@ -18,7 +19,7 @@ use crate::error::BusError;
 use crate::frame::CanFrame;
 
 pub use shared::{IdFilter, SharedBus, SharedEndpoint};
-pub use virtual_bus::{VirtualBus, VirtualEndpoint};
+pub use virtual_bus::{VirtualBus, VirtualEndpoint, VirtualNode};
 
 /// The CAN controller's fault-confinement state (ISO 11898-1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]

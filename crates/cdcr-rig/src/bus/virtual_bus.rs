@@ -1,7 +1,8 @@
 //! An in-process CAN bus: every frame one endpoint sends reaches every other endpoint and every
 //! attached simulated device, as on a real bus (a sender does not receive its own frames).
 //!
-//! Simulated devices ([`SimNode`]) answer synchronously: when a frame is sent, each device's
+//! Devices on the bus ([`VirtualNode`], e.g. the simulated ones of [`crate::sim`]) answer
+//! synchronously: when a frame is sent, each device's
 //! reply is on the bus before `send` returns, so a driver and the devices it talks to can run in
 //! lockstep on one thread, deterministically. Time passes only through [`VirtualBus::tick`],
 //! when the devices send their periodic frames (heartbeats, IMU output).
@@ -13,7 +14,6 @@ use std::time::{Duration, Instant};
 use super::{BusState, CanBus};
 use crate::error::BusError;
 use crate::frame::CanFrame;
-use crate::sim::SimNode;
 
 /// How many frames an endpoint holds before it drops the oldest (a real controller's receive
 /// FIFO overflows the same way).
@@ -22,7 +22,17 @@ pub const ENDPOINT_QUEUE: usize = 4096;
 /// Replies to replies are followed this deep at most, so two devices cannot ping-pong forever.
 const MAX_RELAY_DEPTH: usize = 8;
 
-type Node = Arc<Mutex<dyn SimNode>>;
+/// A device on a [`VirtualBus`]: it sees every frame on the bus and its replies go on the bus
+/// before the sender's `send` returns; its periodic frames go out when the bus's time advances
+/// ([`VirtualBus::tick`]).
+pub trait VirtualNode: Send {
+    /// A frame on the bus reached the device; its replies go in `out`.
+    fn on_frame(&mut self, frame: &CanFrame, out: &mut Vec<CanFrame>);
+    /// Time is now `now` s: the device's periodic frames that are due go in `out`.
+    fn tick(&mut self, now: f64, out: &mut Vec<CanFrame>);
+}
+
+type Node = Arc<Mutex<dyn VirtualNode>>;
 
 struct Queue {
     frames: VecDeque<CanFrame>,
@@ -99,7 +109,7 @@ impl VirtualBus {
 
     /// Attaches a simulated device: it sees every frame on the bus and its replies go on the
     /// bus. Keep another `Arc` to the device to move it (e.g. with the plant).
-    pub fn attach(&self, node: Arc<Mutex<dyn SimNode>>) {
+    pub fn attach(&self, node: Arc<Mutex<dyn VirtualNode>>) {
         lock(&self.shared).nodes.push(node);
     }
 
@@ -254,7 +264,7 @@ mod tests {
 
     /// Answers every frame on id 0x10 with the same data on id 0x11, and sends 0x7FF each tick.
     struct Echo;
-    impl SimNode for Echo {
+    impl VirtualNode for Echo {
         fn on_frame(&mut self, frame: &CanFrame, out: &mut Vec<CanFrame>) {
             if frame.id() == 0x10 {
                 out.push(CanFrame::new(0x11, frame.data()).unwrap());

@@ -18,7 +18,8 @@ use crate::select::{RigConfig, ServoProtocol};
 use crate::servo::Time;
 use crate::servo::cia402::{
     CanOpenMessage, Cia402Scaling, DriveState, EMCY_BASE, HEARTBEAT_BASE, NmtState, NodeId,
-    SDO_REQUEST_BASE, SDO_RESPONSE_BASE, SYNC_ID, SdoRequest, SdoResponse, SdoValue, object,
+    ObjectAddress, SDO_REQUEST_BASE, SDO_RESPONSE_BASE, SYNC_ID, SdoRequest, SdoResponse,
+    SdoResponseKind, SdoValue, object,
 };
 use crate::servo::sca::{Reply, Request, ScaCodec, ScaScaling};
 
@@ -474,9 +475,9 @@ impl Prober {
         let s = self.servos.get(servo)?;
         match ask {
             Ask::Sca(read) => s.sca?.encode_request(&read.request()).ok(),
-            Ask::Sdo(index, subindex) => {
-                SdoRequest::Upload { index, subindex }.encode(s.node?).ok()
-            }
+            Ask::Sdo(index, subindex) => SdoRequest::upload(ObjectAddress::new(index, subindex))
+                .encode(s.node?)
+                .ok(),
         }
     }
 
@@ -529,12 +530,11 @@ impl Prober {
                     .ok()?
                     .encode_request(&Request::Heartbeat)
                     .ok()?,
-                ServoProtocol::Cia402 => SdoRequest::Upload {
-                    index: object::DEVICE_TYPE,
-                    subindex: 0,
+                ServoProtocol::Cia402 => {
+                    SdoRequest::upload(ObjectAddress::new(object::DEVICE_TYPE, 0))
+                        .encode(NodeId::new(id).ok()?)
+                        .ok()?
                 }
-                .encode(NodeId::new(id).ok()?)
-                .ok()?,
             };
             return Some((BusRole::Servo, frame));
         }
@@ -764,8 +764,8 @@ impl Prober {
                 } else if self.take_scan_reply(bus, u32::from(n), now).is_some() {
                     let u = self.unconfigured.entry((bus, n)).or_default();
                     u.seen.insert("scan reply");
-                    if let SdoResponse::Uploaded { index, value, .. } = response
-                        && index == object::DEVICE_TYPE
+                    if let SdoResponseKind::Uploaded(value) = response.kind
+                        && response.object.index == object::DEVICE_TYPE
                     {
                         u.device_type = Some(value_u32(&value));
                     }
@@ -833,7 +833,7 @@ impl Prober {
     }
 
     fn on_sdo_response(&mut self, i: usize, bus: BusRole, response: &SdoResponse) {
-        let (index, subindex) = (response.index(), response.subindex());
+        let ObjectAddress { index, subindex } = response.object;
         let s = &mut self.servos[i];
         match s.inflight {
             Some(inflight) if inflight.bus == bus && inflight.ask == Ask::Sdo(index, subindex) => {
@@ -844,10 +844,10 @@ impl Prober {
                 return;
             }
         }
-        let (value, abort) = match *response {
-            SdoResponse::Uploaded { value, .. } => (Some(value), None),
-            SdoResponse::Abort { code, .. } => (None, Some(code)),
-            SdoResponse::Downloaded { .. } => (None, None),
+        let (value, abort) = match response.kind {
+            SdoResponseKind::Uploaded(value) => (Some(value), None),
+            SdoResponseKind::Abort(code) => (None, Some(code)),
+            SdoResponseKind::Downloaded => (None, None),
         };
         let number = value.as_ref().map(value_u32);
         if index == object::DEVICE_TYPE {

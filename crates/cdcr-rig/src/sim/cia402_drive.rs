@@ -32,14 +32,15 @@
 //!   rated torque, which for the simulated motor is the current's per-mille of the rated
 //!   current (torque `k_t·i`, rated torque `k_t` times the rated current).
 
+use crate::bus::VirtualNode;
 use crate::frame::CanFrame;
 use crate::servo::cia402::{
     Cia402Config, Cia402Scaling, DEFAULT_SIM_RATED_CURRENT_MA, DriveState, Emergency,
-    HEARTBEAT_BASE, Heartbeat, NMT_ID, Nmt, NmtCommand, NmtState, NodeId, SDO_REQUEST_BASE,
-    SdoRequest, SdoResponse, SdoValue, abort, controlword as cw, current_per_mille, error_register,
-    object, statusword as sw,
+    HEARTBEAT_BASE, Heartbeat, NMT_ID, Nmt, NmtCommand, NmtState, NodeId, ObjectAddress,
+    SDO_REQUEST_BASE, SdoRequest, SdoRequestKind, SdoResponse, SdoResponseKind, SdoValue, abort,
+    controlword as cw, current_per_mille, error_register, object, statusword as sw,
 };
-use crate::sim::{SimNode, SimServo};
+use crate::sim::SimServo;
 
 /// The profile velocity (0x6081) and acceleration (0x6083) after power-on, drive units.
 const DEFAULT_PROFILE: u32 = 0;
@@ -507,42 +508,29 @@ impl SimCia402Drive {
     /// The reply to an SDO request frame, if it calls for one.
     fn on_sdo(&mut self, frame: &CanFrame) -> Option<CanFrame> {
         let response = match SdoRequest::decode(frame) {
-            Ok((_, SdoRequest::Upload { index, subindex })) => match self.upload(index, subindex) {
-                Ok(value) => SdoResponse::Uploaded {
-                    index,
-                    subindex,
-                    value,
-                },
-                Err(code) => SdoResponse::Abort {
-                    index,
-                    subindex,
-                    code,
-                },
-            },
-            Ok((
-                _,
-                SdoRequest::Download {
-                    index,
-                    subindex,
-                    value,
-                },
-            )) => match self.download(index, subindex, value) {
-                Ok(()) => SdoResponse::Downloaded { index, subindex },
-                Err(code) => SdoResponse::Abort {
-                    index,
-                    subindex,
-                    code,
-                },
-            },
-            // The client gave up the transfer: nothing to answer.
-            Ok((_, SdoRequest::Abort { .. })) => return None,
+            Ok((_, SdoRequest { object, kind })) => {
+                let ObjectAddress { index, subindex } = object;
+                let answer = match kind {
+                    SdoRequestKind::Upload => {
+                        self.upload(index, subindex).map(SdoResponseKind::Uploaded)
+                    }
+                    SdoRequestKind::Download(value) => self
+                        .download(index, subindex, value)
+                        .map(|()| SdoResponseKind::Downloaded),
+                    // The client gave up the transfer: nothing to answer.
+                    SdoRequestKind::Abort(_) => return None,
+                };
+                SdoResponse {
+                    object,
+                    kind: answer.unwrap_or_else(SdoResponseKind::Abort),
+                }
+            }
             // Eight bytes but a segmented, block or unknown command.
             Err(crate::error::DecodeError::Content { .. }) => match frame.data() {
-                [_, i0, i1, subindex, ..] => SdoResponse::Abort {
-                    index: u16::from_le_bytes([*i0, *i1]),
-                    subindex: *subindex,
-                    code: abort::COMMAND_SPECIFIER,
-                },
+                [_, i0, i1, subindex, ..] => SdoResponse::abort(
+                    ObjectAddress::new(u16::from_le_bytes([*i0, *i1]), *subindex),
+                    abort::COMMAND_SPECIFIER,
+                ),
                 _ => return None,
             },
             // Not eight bytes: not an SDO frame at all.
@@ -633,7 +621,7 @@ impl SimCia402Drive {
     }
 }
 
-impl SimNode for SimCia402Drive {
+impl VirtualNode for SimCia402Drive {
     fn on_frame(&mut self, frame: &CanFrame, out: &mut Vec<CanFrame>) {
         if self.silent || frame.is_extended() {
             return;

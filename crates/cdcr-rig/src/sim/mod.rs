@@ -17,18 +17,11 @@ pub mod sca_servo;
 
 use cdcr_core::estimate::ImuSample;
 
-use crate::frame::CanFrame;
+use crate::bus::VirtualNode;
 
-/// A device on a virtual bus.
-pub trait SimNode: Send {
-    /// A frame on the bus reached the device; its replies go in `out`.
-    fn on_frame(&mut self, frame: &CanFrame, out: &mut Vec<CanFrame>);
-    /// Time is now `now` s: the device's periodic frames that are due go in `out`.
-    fn tick(&mut self, now: f64, out: &mut Vec<CanFrame>);
-}
-
-/// A simulated servo: the protocol side answers frames, the plant side moves it.
-pub trait SimServo: SimNode {
+/// A simulated servo: the protocol side answers frames on the bus ([`VirtualNode`]), the plant
+/// side moves it.
+pub trait SimServo: VirtualNode {
     /// The position the drive is commanded to hold, motor turns; `None` while it is not
     /// enabled (the motor is free, or holds where it is).
     fn target(&self) -> Option<f64>;
@@ -51,8 +44,9 @@ pub trait SimServo: SimNode {
     fn raise_fault(&mut self, code: u32);
 }
 
-/// A simulated IMU.
-pub trait SimImu: SimNode {
+/// A simulated IMU: its frames go out on the bus ([`VirtualNode`]), the plant's measurements
+/// come in.
+pub trait SimImu: VirtualNode {
     /// A new measurement at plant time `time` s, as the core's IMU model produced it
     /// (orientation of the end disk in the base frame, free acceleration in its axes,
     /// cm/s²); sent at the next tick.

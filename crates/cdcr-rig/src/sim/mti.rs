@@ -1,6 +1,6 @@
 //! A simulated MTi-630 with CAN output ([`crate::imu::mti`]), fed by the core's IMU model.
 //!
-//! Each measurement given to [`SimImu::set_sample`] goes out at the next [`SimNode::tick`] as
+//! Each measurement given to [`SimImu::set_sample`] goes out at the next [`VirtualNode::tick`] as
 //! one group, in this order: SampleTime, GroupCounter, StatusWord, Quaternion, Acceleration,
 //! FreeAcceleration, RateOfTurn (so `group_end: rate_of_turn` lets the driver complete each
 //! reading without waiting for the next group). With the identity mounting
@@ -29,12 +29,13 @@
 use cdcr_core::estimate::ImuSample;
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 
+use crate::bus::VirtualNode;
 use crate::frame::CanFrame;
 use crate::imu::mti::{
     ACCELERATION_LSB, MtiCodec, MtiConfig, MtiMessage, RATE_LSB, STATUS_ORIENTATION_VALID,
     STATUS_SELF_TEST_OK, SampleTimeUnit, quaternion_to_raw, vector_to_raw,
 };
-use crate::sim::{SimImu, SimNode};
+use crate::sim::SimImu;
 
 /// Standard gravity as the simulated accelerometer feels it, m/s².
 pub const GRAVITY: f64 = 9.81;
@@ -158,7 +159,7 @@ impl SimMti {
     }
 }
 
-impl SimNode for SimMti {
+impl VirtualNode for SimMti {
     /// The MTi takes no commands over CAN.
     fn on_frame(&mut self, _frame: &CanFrame, _out: &mut Vec<CanFrame>) {}
 

@@ -27,8 +27,8 @@ use cdcr_core::plant::actuation::play;
 use cdcr_core::plant::{Plant, PlantConfig, SimulatedPlant};
 
 use super::cables::{CableMechanics, CurrentSensors, PowerUp};
-use super::{SimImu, SimNode, SimServo};
-use crate::bus::VirtualBus;
+use super::{SimImu, SimServo};
+use crate::bus::{VirtualBus, VirtualNode};
 use crate::error::RigError;
 use crate::frame::CanFrame;
 use crate::servo::Spool;
@@ -48,7 +48,7 @@ struct Delayed {
     held: std::collections::VecDeque<(f64, CanFrame)>,
 }
 
-impl SimNode for Delayed {
+impl VirtualNode for Delayed {
     fn on_frame(&mut self, frame: &CanFrame, out: &mut Vec<CanFrame>) {
         let mut replies = Vec::new();
         self.device
@@ -264,7 +264,7 @@ impl SimRig {
             now: 0.0,
             held: std::collections::VecDeque::new(),
         }));
-        let node: Arc<Mutex<dyn SimNode>> = delay.clone();
+        let node: Arc<Mutex<dyn VirtualNode>> = delay.clone();
         self.bus.attach(node);
         self.servos.push(Servo {
             device: dynamic,
@@ -277,7 +277,7 @@ impl SimRig {
     /// Attaches the IMU; returns it, for fault injection.
     pub fn set_imu<T: SimImu + 'static>(&mut self, imu: T) -> Arc<Mutex<T>> {
         let device = Arc::new(Mutex::new(imu));
-        let node: Arc<Mutex<dyn SimNode>> = device.clone();
+        let node: Arc<Mutex<dyn VirtualNode>> = device.clone();
         self.imu_bus.attach(node);
         self.imu = Some(device.clone());
         device

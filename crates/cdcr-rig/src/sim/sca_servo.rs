@@ -17,11 +17,12 @@
 //! The plant moves it: [`SimServo::target`] is what it is told to hold, and
 //! [`SimServo::set_feedback`] what it reports.
 
+use crate::bus::VirtualNode;
 use crate::frame::CanFrame;
 use crate::servo::sca::{
     AlarmBits, Mode, Reply, Request, ScaCodec, ScaConfig, ScaScaling, command,
 };
-use crate::sim::{SimNode, SimServo};
+use crate::sim::SimServo;
 
 /// A simulated SCA actuator.
 #[derive(Clone, Debug)]
@@ -202,7 +203,7 @@ impl SimScaServo {
     }
 }
 
-impl SimNode for SimScaServo {
+impl VirtualNode for SimScaServo {
     fn on_frame(&mut self, frame: &CanFrame, out: &mut Vec<CanFrame>) {
         if self.silent || frame.is_extended() || frame.id() != self.codec.id() {
             return;

@@ -4,7 +4,7 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use super::codec::{Emergency, NmtCommand, NmtState, NodeId, SdoRequest, SdoValue};
+use super::codec::{Emergency, NmtCommand, NmtState, NodeId, ObjectAddress, SdoRequest, SdoValue};
 use super::drive::{Cia402Drive, Cia402Event, Cia402Outcome};
 use super::profile::{Cia402Config, DriveState, object, state_name};
 use crate::bus::CanBus;
@@ -147,9 +147,10 @@ impl<B: CanBus> Cia402Servo<B> {
     /// [`RigError::Timeout`] without a reply within the SDO timeout, [`RigError::SdoAbort`] if
     /// the drive aborts, a bus error.
     pub fn sdo_upload(&mut self, index: u16, subindex: u8) -> Result<SdoValue, RigError> {
-        let id = self
-            .drive
-            .start_sdo(SdoRequest::Upload { index, subindex }, self.now());
+        let id = self.drive.start_sdo(
+            SdoRequest::upload(ObjectAddress::new(index, subindex)),
+            self.now(),
+        );
         match self.wait(id)? {
             Cia402Outcome::Value(v) => Ok(v),
             other => Err(RigError::State {
@@ -170,11 +171,7 @@ impl<B: CanBus> Cia402Servo<B> {
         value: SdoValue,
     ) -> Result<(), RigError> {
         let id = self.drive.start_sdo(
-            SdoRequest::Download {
-                index,
-                subindex,
-                value,
-            },
+            SdoRequest::download(ObjectAddress::new(index, subindex), value),
             self.now(),
         );
         self.wait(id).map(|_| ())

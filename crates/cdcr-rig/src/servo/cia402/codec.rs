@@ -710,15 +710,35 @@ fn expedited_value(cmd: u8, d: [u8; 4], message: &'static str) -> Result<SdoValu
     })
 }
 
-fn sdo_frame(
-    id: u32,
-    cmd: u8,
-    index: u16,
-    subindex: u8,
-    d: [u8; 4],
-) -> Result<CanFrame, FrameError> {
-    let [i0, i1] = index.to_le_bytes();
-    frame(id, &[cmd, i0, i1, subindex, d[0], d[1], d[2], d[3]])
+/// Where an object sits in a CANopen object dictionary: its 16-bit index and 8-bit sub-index,
+/// together the SDO "multiplexer" of CiA 301 §7.2.4.3 (bytes 1–3 of every SDO frame, the index
+/// little-endian). Shown as `0x6041.0`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct ObjectAddress {
+    /// Object index (in CiA 301's dictionary: `0x1000..=0x1FFF` communication profile,
+    /// `0x2000..=0x5FFF` manufacturer-specific, `0x6000..=0x9FFF` device profiles).
+    pub index: u16,
+    /// Sub-index within the object (0 for a simple variable).
+    pub subindex: u8,
+}
+
+impl ObjectAddress {
+    /// Object `index`, sub-index `subindex`.
+    #[must_use]
+    pub const fn new(index: u16, subindex: u8) -> Self {
+        Self { index, subindex }
+    }
+}
+
+impl fmt::Display for ObjectAddress {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:#06x}.{}", self.index, self.subindex)
+    }
+}
+
+fn sdo_frame(id: u32, cmd: u8, object: ObjectAddress, d: [u8; 4]) -> Result<CanFrame, FrameError> {
+    let [i0, i1] = object.index.to_le_bytes();
+    frame(id, &[cmd, i0, i1, object.subindex, d[0], d[1], d[2], d[3]])
 }
 
 fn unsupported(cmd: u8, message: &'static str) -> DecodeError {
@@ -728,55 +748,52 @@ fn unsupported(cmd: u8, message: &'static str) -> DecodeError {
     }
 }
 
-/// A client→server (host→drive) SDO message on `0x600 + node`.
+/// A client→server (host→drive) SDO message on `0x600 + node`: what it does, to which object.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum SdoRequest {
-    /// Expedited download (write): command `0x23`/`0x27`/`0x2B`/`0x2F` (4/3/2/1 bytes) or
-    /// `0x22` (size not indicated).
-    Download {
-        /// Object index.
-        index: u16,
-        /// Subindex.
-        subindex: u8,
-        /// The value.
-        value: SdoValue,
-    },
+pub struct SdoRequest {
+    /// The object it addresses.
+    pub object: ObjectAddress,
+    /// What it asks.
+    pub kind: SdoRequestKind,
+}
+
+/// What an [`SdoRequest`] asks, by its client command specifier (CiA 301 §7.2.4.3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum SdoRequestKind {
+    /// Expedited download (write) of the value: command `0x23`/`0x27`/`0x2B`/`0x2F`
+    /// (4/3/2/1 bytes) or `0x22` (size not indicated).
+    Download(SdoValue),
     /// Initiate upload (read): command `0x40`.
-    Upload {
-        /// Object index.
-        index: u16,
-        /// Subindex.
-        subindex: u8,
-    },
-    /// Abort transfer: command `0x80`, u32 abort code in bytes 4–7.
-    Abort {
-        /// Object index.
-        index: u16,
-        /// Subindex.
-        subindex: u8,
-        /// The abort code ([`abort`]).
-        code: u32,
-    },
+    Upload,
+    /// Abort transfer: command `0x80`, the u32 abort code ([`abort`]) in bytes 4–7.
+    Abort(u32),
 }
 
 impl SdoRequest {
-    /// The object index.
+    /// An expedited download (write) of `value` to `object`.
     #[must_use]
-    pub fn index(&self) -> u16 {
-        match *self {
-            Self::Download { index, .. }
-            | Self::Upload { index, .. }
-            | Self::Abort { index, .. } => index,
+    pub fn download(object: ObjectAddress, value: SdoValue) -> Self {
+        Self {
+            object,
+            kind: SdoRequestKind::Download(value),
         }
     }
 
-    /// The subindex.
+    /// An upload (read) of `object`.
     #[must_use]
-    pub fn subindex(&self) -> u8 {
-        match *self {
-            Self::Download { subindex, .. }
-            | Self::Upload { subindex, .. }
-            | Self::Abort { subindex, .. } => subindex,
+    pub fn upload(object: ObjectAddress) -> Self {
+        Self {
+            object,
+            kind: SdoRequestKind::Upload,
+        }
+    }
+
+    /// The client's abort, with `code` ([`abort`]), of the transfer of `object`.
+    #[must_use]
+    pub fn abort(object: ObjectAddress, code: u32) -> Self {
+        Self {
+            object,
+            kind: SdoRequestKind::Abort(code),
         }
     }
 
@@ -785,26 +802,12 @@ impl SdoRequest {
     /// # Errors
     /// None in practice; typed for uniformity.
     pub fn encode(&self, node: NodeId) -> Result<CanFrame, FrameError> {
-        let id = node.cob_id(SDO_REQUEST_BASE);
-        match *self {
-            Self::Download {
-                index,
-                subindex,
-                value,
-            } => sdo_frame(
-                id,
-                expedited_command(0x20, value.size),
-                index,
-                subindex,
-                value.data,
-            ),
-            Self::Upload { index, subindex } => sdo_frame(id, 0x40, index, subindex, [0; 4]),
-            Self::Abort {
-                index,
-                subindex,
-                code,
-            } => sdo_frame(id, 0x80, index, subindex, code.to_le_bytes()),
-        }
+        let (cmd, data) = match self.kind {
+            SdoRequestKind::Download(value) => (expedited_command(0x20, value.size), value.data),
+            SdoRequestKind::Upload => (0x40, [0; 4]),
+            SdoRequestKind::Abort(code) => (0x80, code.to_le_bytes()),
+        };
+        sdo_frame(node.cob_id(SDO_REQUEST_BASE), cmd, self.object, data)
     }
 
     /// Decodes a request and the node it is addressed to.
@@ -817,25 +820,16 @@ impl SdoRequest {
         let SdoFields {
             node,
             cmd,
-            index,
-            subindex,
-            data: d,
+            object,
+            data,
         } = SdoFields::decode(frame, SDO_REQUEST_BASE, MESSAGE)?;
-        let request = match cmd >> 5 {
-            1 => Self::Download {
-                index,
-                subindex,
-                value: expedited_value(cmd, d, MESSAGE)?,
-            },
-            2 => Self::Upload { index, subindex },
-            4 => Self::Abort {
-                index,
-                subindex,
-                code: u32::from_le_bytes(d),
-            },
+        let kind = match cmd >> 5 {
+            1 => SdoRequestKind::Download(expedited_value(cmd, data, MESSAGE)?),
+            2 => SdoRequestKind::Upload,
+            4 => SdoRequestKind::Abort(u32::from_le_bytes(data)),
             _ => return Err(unsupported(cmd, MESSAGE)),
         };
-        Ok((node, request))
+        Ok((node, Self { object, kind }))
     }
 }
 
@@ -843,8 +837,7 @@ impl SdoRequest {
 struct SdoFields {
     node: NodeId,
     cmd: u8,
-    index: u16,
-    subindex: u8,
+    object: ObjectAddress,
     data: [u8; 4],
 }
 
@@ -859,62 +852,60 @@ impl SdoFields {
         Ok(Self {
             node,
             cmd,
-            index: u16::from_le_bytes([i0, i1]),
-            subindex,
+            object: ObjectAddress::new(u16::from_le_bytes([i0, i1]), subindex),
             data: [d0, d1, d2, d3],
         })
     }
 }
 
-/// A server→client (drive→host) SDO message on `0x580 + node`.
+/// A server→client (drive→host) SDO message on `0x580 + node`: how it answers, for which
+/// object.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum SdoResponse {
+pub struct SdoResponse {
+    /// The object it answers for.
+    pub object: ObjectAddress,
+    /// The answer.
+    pub kind: SdoResponseKind,
+}
+
+/// How an [`SdoResponse`] answers, by its server command specifier (CiA 301 §7.2.4.3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum SdoResponseKind {
     /// Download acknowledged: command `0x60`.
-    Downloaded {
-        /// Object index.
-        index: u16,
-        /// Subindex.
-        subindex: u8,
-    },
-    /// Expedited upload response: `0x43`/`0x47`/`0x4B`/`0x4F` (4/3/2/1 bytes) or `0x42` (size
-    /// not indicated).
-    Uploaded {
-        /// Object index.
-        index: u16,
-        /// Subindex.
-        subindex: u8,
-        /// The value.
-        value: SdoValue,
-    },
-    /// Transfer aborted: command `0x80`, u32 abort code in bytes 4–7.
-    Abort {
-        /// Object index.
-        index: u16,
-        /// Subindex.
-        subindex: u8,
-        /// The abort code ([`abort`], [`sdo_abort_text`]).
-        code: u32,
-    },
+    Downloaded,
+    /// Expedited upload response with the value: `0x43`/`0x47`/`0x4B`/`0x4F` (4/3/2/1 bytes)
+    /// or `0x42` (size not indicated).
+    Uploaded(SdoValue),
+    /// Transfer aborted: command `0x80`, the u32 abort code ([`abort`], [`sdo_abort_text`]) in
+    /// bytes 4–7.
+    Abort(u32),
 }
 
 impl SdoResponse {
-    /// The object index.
+    /// The acknowledgement of a download to `object`.
     #[must_use]
-    pub fn index(&self) -> u16 {
-        match *self {
-            Self::Downloaded { index, .. }
-            | Self::Uploaded { index, .. }
-            | Self::Abort { index, .. } => index,
+    pub fn downloaded(object: ObjectAddress) -> Self {
+        Self {
+            object,
+            kind: SdoResponseKind::Downloaded,
         }
     }
 
-    /// The subindex.
+    /// The expedited upload of `value` from `object`.
     #[must_use]
-    pub fn subindex(&self) -> u8 {
-        match *self {
-            Self::Downloaded { subindex, .. }
-            | Self::Uploaded { subindex, .. }
-            | Self::Abort { subindex, .. } => subindex,
+    pub fn uploaded(object: ObjectAddress, value: SdoValue) -> Self {
+        Self {
+            object,
+            kind: SdoResponseKind::Uploaded(value),
+        }
+    }
+
+    /// The server's abort, with `code` ([`abort`]), of the transfer of `object`.
+    #[must_use]
+    pub fn abort(object: ObjectAddress, code: u32) -> Self {
+        Self {
+            object,
+            kind: SdoResponseKind::Abort(code),
         }
     }
 
@@ -923,26 +914,12 @@ impl SdoResponse {
     /// # Errors
     /// None in practice; typed for uniformity.
     pub fn encode(&self, node: NodeId) -> Result<CanFrame, FrameError> {
-        let id = node.cob_id(SDO_RESPONSE_BASE);
-        match *self {
-            Self::Downloaded { index, subindex } => sdo_frame(id, 0x60, index, subindex, [0; 4]),
-            Self::Uploaded {
-                index,
-                subindex,
-                value,
-            } => sdo_frame(
-                id,
-                expedited_command(0x40, value.size),
-                index,
-                subindex,
-                value.data,
-            ),
-            Self::Abort {
-                index,
-                subindex,
-                code,
-            } => sdo_frame(id, 0x80, index, subindex, code.to_le_bytes()),
-        }
+        let (cmd, data) = match self.kind {
+            SdoResponseKind::Downloaded => (0x60, [0; 4]),
+            SdoResponseKind::Uploaded(value) => (expedited_command(0x40, value.size), value.data),
+            SdoResponseKind::Abort(code) => (0x80, code.to_le_bytes()),
+        };
+        sdo_frame(node.cob_id(SDO_RESPONSE_BASE), cmd, self.object, data)
     }
 
     /// Decodes a response and the node that sent it.
@@ -955,25 +932,16 @@ impl SdoResponse {
         let SdoFields {
             node,
             cmd,
-            index,
-            subindex,
-            data: d,
+            object,
+            data,
         } = SdoFields::decode(frame, SDO_RESPONSE_BASE, MESSAGE)?;
-        let response = match cmd >> 5 {
-            2 => Self::Uploaded {
-                index,
-                subindex,
-                value: expedited_value(cmd, d, MESSAGE)?,
-            },
-            3 => Self::Downloaded { index, subindex },
-            4 => Self::Abort {
-                index,
-                subindex,
-                code: u32::from_le_bytes(d),
-            },
+        let kind = match cmd >> 5 {
+            2 => SdoResponseKind::Uploaded(expedited_value(cmd, data, MESSAGE)?),
+            3 => SdoResponseKind::Downloaded,
+            4 => SdoResponseKind::Abort(u32::from_le_bytes(data)),
             _ => return Err(unsupported(cmd, MESSAGE)),
         };
-        Ok((node, response))
+        Ok((node, Self { object, kind }))
     }
 }
 

@@ -40,7 +40,8 @@ use std::time::Duration;
 
 use super::codec::{
     EMCY_BASE, Emergency, HEARTBEAT_BASE, Heartbeat, Nmt, NmtCommand, NmtState, NodeId,
-    SDO_RESPONSE_BASE, SdoRequest, SdoResponse, SdoValue, emergency_text, sdo_abort_text,
+    ObjectAddress, SDO_RESPONSE_BASE, SdoRequest, SdoRequestKind, SdoResponse, SdoResponseKind,
+    SdoValue, emergency_text, sdo_abort_text,
 };
 use super::profile::{
     Cia402Config, Cia402Scaling, DriveState, controlword, current_amps, object, state_name,
@@ -545,26 +546,21 @@ impl Cia402Drive {
 
     fn controlword(cw: u16) -> Step {
         Step::Sdo(
-            SdoRequest::Download {
-                index: object::CONTROLWORD,
-                subindex: 0,
-                value: SdoValue::from_u16(cw),
-            },
+            SdoRequest::download(
+                ObjectAddress::new(object::CONTROLWORD, 0),
+                SdoValue::from_u16(cw),
+            ),
             OnReply::Expect,
         )
     }
 
     fn upload(index: u16, on: OnReply) -> Step {
-        Step::Sdo(SdoRequest::Upload { index, subindex: 0 }, on)
+        Step::Sdo(SdoRequest::upload(ObjectAddress::new(index, 0)), on)
     }
 
     fn download(index: u16, subindex: u8, value: SdoValue, on: OnReply) -> Step {
         Step::Sdo(
-            SdoRequest::Download {
-                index,
-                subindex,
-                value,
-            },
+            SdoRequest::download(ObjectAddress::new(index, subindex), value),
             on,
         )
     }
@@ -733,7 +729,7 @@ impl Cia402Drive {
                 Self::upload(object::STATUSWORD, OnReply::Store(Slot::Statusword)),
                 St::Branch(Branch::ClearFaults),
             ],
-            Work::Sdo(request @ SdoRequest::Upload { .. }) => {
+            Work::Sdo(request) if request.kind == SdoRequestKind::Upload => {
                 vec![St::Sdo(request, OnReply::Store(Slot::Value))]
             }
             Work::Sdo(request) => vec![St::Sdo(request, OnReply::Expect)],
@@ -1215,7 +1211,7 @@ impl Cia402Drive {
                 self.alarms = 0;
                 Cia402Outcome::Cleared
             }
-            Work::Sdo(SdoRequest::Upload { .. }) => match s.value {
+            Work::Sdo(request) if request.kind == SdoRequestKind::Upload => match s.value {
                 Some(v) => Cia402Outcome::Value(v),
                 None => Cia402Outcome::Sent,
             },
@@ -1324,13 +1320,12 @@ impl Cia402Drive {
             return;
         };
         let request = pending.request;
-        let answers = response.index() == request.index()
-            && response.subindex() == request.subindex()
+        let answers = response.object == request.object
             && matches!(
-                (request, response),
-                (SdoRequest::Upload { .. }, SdoResponse::Uploaded { .. })
-                    | (SdoRequest::Download { .. }, SdoResponse::Downloaded { .. })
-                    | (_, SdoResponse::Abort { .. })
+                (request.kind, response.kind),
+                (SdoRequestKind::Upload, SdoResponseKind::Uploaded(_))
+                    | (SdoRequestKind::Download(_), SdoResponseKind::Downloaded)
+                    | (_, SdoResponseKind::Abort(_))
             );
         if !answers {
             self.stats.malformed += 1;
@@ -1350,8 +1345,8 @@ impl Cia402Drive {
         on: OnReply,
         now: Time,
     ) -> Result<(), RigError> {
-        let (index, subindex) = (request.index(), request.subindex());
-        if let SdoResponse::Abort { code, .. } = response {
+        let ObjectAddress { index, subindex } = request.object;
+        if let SdoResponseKind::Abort(code) = response.kind {
             if let OnReply::Probe(slot) = on {
                 self.absent(slot, code);
                 return Ok(());
@@ -1364,19 +1359,14 @@ impl Cia402Drive {
                 text: sdo_abort_text(code),
             });
         }
-        if let (
-            SdoRequest::Download {
-                index: object::CONTROLWORD,
-                value,
-                ..
-            },
-            SdoResponse::Downloaded { .. },
-        ) = (request, response)
+        if let (SdoRequestKind::Download(value), SdoResponseKind::Downloaded) =
+            (request.kind, response.kind)
+            && index == object::CONTROLWORD
         {
             self.last_controlword = value.to_u16();
         }
-        let value = match response {
-            SdoResponse::Uploaded { value, .. } => Some(value),
+        let value = match response.kind {
+            SdoResponseKind::Uploaded(value) => Some(value),
             _ => None,
         };
         match on {
@@ -1600,10 +1590,8 @@ impl Cia402Drive {
             if retry {
                 self.retried += 1;
                 let note = format!(
-                    "{}: SDO {:#06x}.{} timed out at enable and was sent again",
-                    self.name,
-                    request.index(),
-                    request.subindex()
+                    "{}: SDO {} timed out at enable and was sent again",
+                    self.name, request.object
                 );
                 if !self.notes.contains(&note) {
                     self.notes.push(note);
@@ -1613,11 +1601,7 @@ impl Cia402Drive {
                 }
             } else {
                 let e = self.timeout(
-                    format!(
-                        "SDO reply for {:#06x}.{}",
-                        request.index(),
-                        request.subindex()
-                    ),
+                    format!("SDO reply for {}", request.object),
                     self.sdo_timeout,
                 );
                 self.fail(e);
