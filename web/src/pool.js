@@ -26,6 +26,7 @@ export function experimentPool(first, make, size) {
   let rounds = [];
 
   const emit = (data) => onmessage?.({ data });
+  const newRound = () => ({ waiting: new Set(active), got: new Map() });
 
   function merged(of) {
     let done = 0, total = 0;
@@ -40,13 +41,20 @@ export function experimentPool(first, make, size) {
     emit({ type: "progress", run, ...merged(progress), states });
   }
 
+  // A worker's result belongs to the oldest round that waits for it; a round is answered with
+  // its own results (a worker that had finished before it, and so did not answer, with its
+  // last one), not with later ones that came in meanwhile.
   function onResult(w, data) {
     results.set(w, data);
-    rounds.find((r) => r.has(w))?.delete(w);
-    while (rounds.length > 0 && rounds[0].size === 0) {
-      rounds.shift();
-      const runs = placed.map(([i, k]) => results.get(i).runs[k]);
-      emit({ type: "result", run, ...merged(results), runs });
+    const round = rounds.find((r) => r.waiting.has(w));
+    if (!round) return;
+    round.waiting.delete(w);
+    round.got.set(w, data);
+    while (rounds.length > 0 && rounds[0].waiting.size === 0) {
+      const { got } = rounds.shift();
+      const of = new Map(active.map((i) => [i, got.get(i) ?? results.get(i)]));
+      const runs = placed.map(([i, k]) => of.get(i).runs[k]);
+      emit({ type: "result", run, ...merged(of), runs });
     }
   }
 
@@ -91,7 +99,7 @@ export function experimentPool(first, make, size) {
     owner = new Map(data.runs.map((r, j) => [r.controller, placed[j][0]]));
     progress.clear();
     results.clear();
-    rounds = data.paused ? [] : [new Set(active)];
+    rounds = data.paused ? [] : [newRound()];
     shares.forEach((runs, w) => post(w, { ...data, runs }));
     for (let w = n; w < workers.length; w++) post(w, { type: "reset" });
   }
@@ -105,7 +113,7 @@ export function experimentPool(first, make, size) {
       switch (data.type) {
         case "start": start(data); break;
         case "step": case "resume":
-          rounds.push(new Set(active));
+          rounds.push(newRound());
           for (const w of active) post(w, data);
           break;
         case "reset":
