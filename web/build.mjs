@@ -71,8 +71,8 @@ changed += put(join(dist, "uPlot.min.css"), readFileSync(join(modules, "uplot/di
 // graph in one request instead of three rounds of them (the wasm's compilation and the
 // experiment worker start before it, in index.html's first script). The workers are bundles of
 // their own: the experiment worker (dist/worker.js: src/worker.js with the wasm's glue), which
-// index.html starts, and the rig's link (dist/rig-link.js), which rig.js starts with
-// `new URL("./rig-link.js", import.meta.url)`, so from dist/.
+// index.html starts, and the rig's link (dist/rig-link.js, from src/rig/rig-link.js), which
+// src/rig/index.js starts with `new URL("./rig-link.js", import.meta.url)`, so from dist/.
 // The import map's names (index.html), onto the libraries' sources under node_modules/.
 const importMap = {
   name: "import-map",
@@ -99,7 +99,7 @@ const wasmBeside = {
 const pageBuilds = [
   ["src/main.js", "page.js", [wasmBeside]],
   ["src/worker.js", "worker.js", [wasmBeside]],
-  ["src/rig-link.js", "rig-link.js", []],
+  ["src/rig/rig-link.js", "rig-link.js", []],
 ];
 for (const [from, to, plugins] of pageBuilds) {
   const result = await esbuild.build({

@@ -2,42 +2,23 @@
 // desktop and phone sizes, the phone layout, the folded advanced parameters, the numbers, and
 // the bugs a visitor hit (each with its test). Run with `node --test web/tests/` as
 // scripts/test-web.sh does (needs web/pkg/ and web/node_modules/).
-import { test, before, after } from "node:test";
+import { test } from "node:test";
 import assert from "node:assert/strict";
-import { launchChromium } from "./chromium.mjs";
-import { serve } from "./serve.mjs";
+import { pageSetUp, openPage, waitDone } from "./setup.mjs";
 
-let server, browser;
-
-before(async () => {
-  server = await serve();
-  browser = await launchChromium();
-});
-
-after(async () => {
-  await browser?.close();
-  await server?.close();
-});
+const env = pageSetUp();
 
 const DESKTOP = { width: 1440, height: 900 };
 const PHONE = { width: 390, height: 844 };
 
 // A fresh page at `query` in a `viewport`, once ready, with console errors collected.
-async function open(query = "", viewport = DESKTOP, { unfold = false } = {}) {
-  const context = await browser.newContext({ viewport, isMobile: viewport.width < 500, hasTouch: viewport.width < 500 });
-  const page = await context.newPage();
-  const errors = [];
-  page.on("console", (m) => { if (m.type() === "error") errors.push(m.text()); });
-  page.on("pageerror", (e) => errors.push(String(e)));
-  await page.goto(server.url + query);
-  await page.waitForFunction(() => ["idle", "running", "paused", "done", "error"].includes(document.body.dataset.state), null, { timeout: 30_000 });
-  if (unfold) await page.evaluate(() => { for (const d of document.querySelectorAll("details.group")) d.open = true; });
-  return { page, errors, close: () => context.close() };
-}
+const open = (query = "", viewport = DESKTOP, { unfold = false } = {}) => openPage(env.browser, env.server.url + query, {
+  context: { viewport, isMobile: viewport.width < 500, hasTouch: viewport.width < 500 },
+  ready: ["idle", "running", "paused", "done", "error"],
+  unfold,
+});
 
 const state = (page) => page.evaluate(() => document.body.dataset.state);
-const waitDone = (page, timeout = 120_000) =>
-  page.waitForFunction(() => ["done", "error"].includes(document.body.dataset.state), null, { timeout });
 const digests = (page) => page.evaluate(() => window.cdcr.runs.map((r) => r.digest));
 const rows = (page) => page.evaluate(() => [...document.querySelectorAll("#metrics tbody th")].map((th) => th.textContent));
 
@@ -354,12 +335,12 @@ test("a lesson's variants and the menu open without a reload; each variant's lin
     const { paperConfig } = core;
     return JSON.parse(paperConfig("circle", "qpso-mpc", "ideal", 0n)).controller.weights.increment[0];
   }));
-  await page.goto(`${server.url}?lesson=weights&variant=1`);
+  await page.goto(`${env.server.url}?lesson=weights&variant=1`);
   await page.waitForFunction(() => document.body.dataset.state !== "loading", null, { timeout: 30_000 });
   assert.equal(Number(await page.inputValue("#w_increment")), paperC * 100);
   assert.equal(await page.isChecked("#explore"), true);
   // The servo lesson's slow variant: 33.3 rpm at the output, on the lab robot.
-  await page.goto(`${server.url}?lesson=servo&variant=1`);
+  await page.goto(`${env.server.url}?lesson=servo&variant=1`);
   await page.waitForFunction(() => document.body.dataset.state !== "loading", null, { timeout: 30_000 });
   assert.equal(await page.inputValue("#output_speed"), "33.3");
   assert.equal(await page.inputValue("#plant"), "lab");

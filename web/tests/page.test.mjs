@@ -2,43 +2,19 @@
 // Needs the bundle in web/pkg/ and node_modules/; run with `npm test` in web/ or
 // `node --test web/tests/` from the repository root. The native comparison uses $CDCR_BIN,
 // else a built cdcr under target*/release, else `cargo run --release`.
-import { test, before, after } from "node:test";
+import { test } from "node:test";
 import assert from "node:assert/strict";
-import { execFileSync } from "node:child_process";
-import { existsSync } from "node:fs";
-import { fileURLToPath } from "node:url";
-import { launchChromium } from "./chromium.mjs";
-import { serve } from "./serve.mjs";
+import { pageSetUp, openPage, waitDone, nativeRun as nativeMetrics } from "./setup.mjs";
 
-const repo = fileURLToPath(new URL("../..", import.meta.url));
-let server, browser;
-
-before(async () => {
-  server = await serve();
-  browser = await launchChromium();
-});
-
-after(async () => {
-  await browser?.close();
-  await server?.close();
-});
+const env = pageSetUp();
 
 // A fresh page at `query`, with its console errors collected, once the page is ready; the
 // advanced parameters (folded by group) are unfolded so that the tests can fill them.
-async function open(query = "", { folded = false } = {}) {
-  const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
-  const page = await context.newPage();
-  const errors = [];
-  page.on("console", (m) => { if (m.type() === "error") errors.push(m.text()); });
-  page.on("pageerror", (e) => errors.push(String(e)));
-  await page.goto(server.url + query);
-  await page.waitForFunction(() => ["idle", "running", "done", "error"].includes(document.body.dataset.state), null, { timeout: 30_000 });
-  if (!folded) await page.evaluate(() => { for (const d of document.querySelectorAll("details.group")) d.open = true; });
-  return { page, errors, close: () => context.close() };
-}
-
-const waitDone = (page, timeout = 120_000) =>
-  page.waitForFunction(() => ["done", "error"].includes(document.body.dataset.state), null, { timeout });
+const open = (query = "", { folded = false } = {}) => openPage(env.browser, env.server.url + query, {
+  context: { viewport: { width: 1400, height: 1300 } },
+  ready: ["idle", "running", "done", "error"],
+  unfold: !folded,
+});
 
 // The metrics table as {controller: {metric: raw number}}.
 const metricsOf = (page) => page.evaluate(() => {
@@ -48,14 +24,6 @@ const metricsOf = (page) => page.evaluate(() => {
   }
   return out;
 });
-
-function nativeMetrics(args) {
-  const bin = [process.env.CDCR_BIN, `${repo}target/release/cdcr`, "/work/target-web/release/cdcr"].find((p) => p && existsSync(p));
-  const out = bin
-    ? execFileSync(bin, ["run", ...args], { encoding: "utf8" })
-    : execFileSync("cargo", ["run", "--quiet", "--release", "--bin", "cdcr", "--", "run", ...args], { cwd: repo, encoding: "utf8" });
-  return JSON.parse(out);
-}
 
 test("the page loads with no console errors", async () => {
   const { page, errors, close } = await open();

@@ -2,48 +2,19 @@
 // controllers side by side are shared out among the workers, and each gives the native core's
 // digest, as on one worker; Step and Pause during a run answer once, with every run. Needs the
 // bundle and a release cdcr as web/tests/page.test.mjs does.
-import { test, before, after } from "node:test";
+import { test } from "node:test";
 import assert from "node:assert/strict";
-import { execFileSync } from "node:child_process";
-import { existsSync } from "node:fs";
-import { fileURLToPath } from "node:url";
-import { launchChromium } from "./chromium.mjs";
-import { serve } from "./serve.mjs";
+import { pageSetUp, openPage, nativeRun as native } from "./setup.mjs";
 
-const repo = fileURLToPath(new URL("../..", import.meta.url));
-let server, browser;
-
-before(async () => {
-  server = await serve();
-  browser = await launchChromium();
-});
-
-after(async () => {
-  await browser?.close();
-  await server?.close();
-});
+const env = pageSetUp();
 
 // A page at `query` whose navigator says `cores` cores (the pool's size follows it).
-async function open(query, cores) {
-  const context = await browser.newContext({ viewport: { width: 1400, height: 1300 } });
-  await context.addInitScript((n) => Object.defineProperty(navigator, "hardwareConcurrency", { get: () => n }), cores);
-  const page = await context.newPage();
-  const errors = [];
-  page.on("console", (m) => { if (m.type() === "error") errors.push(m.text()); });
-  page.on("pageerror", (e) => errors.push(String(e)));
-  await page.goto(server.url + query);
+const open = (query, cores) => openPage(env.browser, env.server.url + query, {
+  context: { viewport: { width: 1400, height: 1300 } },
+  init: [(n) => Object.defineProperty(navigator, "hardwareConcurrency", { get: () => n }), cores],
   // A link runs its experiment as it opens.
-  await page.waitForFunction(() => ["running", "done", "error"].includes(document.body.dataset.state), null, { timeout: 30_000 });
-  return { page, errors, close: () => context.close() };
-}
-
-function native(args) {
-  const bin = [process.env.CDCR_BIN, `${repo}target/release/cdcr`].find((p) => p && existsSync(p));
-  const out = bin
-    ? execFileSync(bin, ["run", ...args], { encoding: "utf8" })
-    : execFileSync("cargo", ["run", "--quiet", "--release", "--bin", "cdcr", "--", "run", ...args], { cwd: repo, encoding: "utf8" });
-  return JSON.parse(out);
-}
+  ready: ["running", "done", "error"],
+});
 
 const CONTROLLERS = ["qpso-mpc", "pso-mpc", "mpc", "qpso-nmpc"];
 const QUERY = `?v=2&task=circle&controller=qpso-mpc&plant=ideal&seed=0&compare=${CONTROLLERS.slice(1).join(",")}`;

@@ -8,36 +8,26 @@ import { execFileSync } from "node:child_process";
 import { existsSync, mkdtempSync, readFileSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
-import { launchChromium } from "./chromium.mjs";
-import { serve } from "./serve.mjs";
 import { repo, skip, TOKEN, startBridge, killBridge } from "./bridge.mjs";
+import { pageSetUp, openPage } from "./setup.mjs";
 
 const cdcr = process.env.CDCR_BIN ?? join(repo, "target/release/cdcr");
 const skipCli = !process.env.CDCR_BIN && !existsSync(cdcr) ? `no cdcr at ${cdcr}` : false;
-let server, browser, dir;
+const env = pageSetUp();
+let dir;
 
-before(async () => {
+before(() => {
   dir = mkdtempSync(join(tmpdir(), "cdcr-recorded-test-"));
-  server = await serve();
-  browser = await launchChromium();
 });
 
-after(async () => {
-  await browser?.close();
-  await server?.close();
+after(() => {
   if (dir) rmSync(dir, { recursive: true, force: true });
 });
 
-async function open(url) {
-  const context = await browser.newContext({ viewport: { width: 1400, height: 1000 } });
-  const page = await context.newPage();
-  const errors = [];
-  page.on("pageerror", (e) => errors.push(String(e)));
-  page.on("console", (m) => { if (m.type() === "error") errors.push(m.text()); });
-  await page.goto(url);
-  await page.waitForFunction(() => ["idle", "running", "done"].includes(document.body.dataset.state), null, { timeout: 30_000 });
-  return { page, errors, close: () => context.close() };
-}
+const open = (url) => openPage(env.browser, url, {
+  context: { viewport: { width: 1400, height: 1000 } },
+  ready: ["idle", "running", "done"],
+});
 
 const table = (page) => page.evaluate(() => [...document.querySelectorAll("#metrics tbody tr")].map((tr) => ({
   name: tr.querySelector("th").textContent,
@@ -47,7 +37,7 @@ const table = (page) => page.evaluate(() => [...document.querySelectorAll("#metr
 test("a CSV log from `cdcr run --csv` replays in the view, the plots and the table; a broken one says what is wrong", { skip: skipCli }, async () => {
   const csv = join(dir, "mpc-circle.csv");
   const metrics = JSON.parse(execFileSync(cdcr, ["run", "--task", "circle", "--controller", "mpc", "--csv", csv, "--csv-timing"], { encoding: "utf8" }));
-  const { page, errors, close } = await open(server.url);
+  const { page, errors, close } = await open(env.server.url);
   // A static page has no run log: no chooser, only the file.
   assert.equal(await page.locator("#recorded-runs-label").isHidden(), true);
   assert.equal(await page.locator("#recorded-file").isVisible(), true);

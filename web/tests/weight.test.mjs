@@ -4,28 +4,17 @@
 // (the worker's request for it is a 304 answered from the cache), and a second load sends no
 // bodies at all. Run with `node --test web/tests/` as scripts/test-web.sh does (needs web/pkg/
 // and web/dist/, which scripts/wasm-bundle.sh builds).
-import { test, before, after } from "node:test";
+import { test } from "node:test";
 import assert from "node:assert/strict";
-import { launchChromium } from "./chromium.mjs";
-import { serve } from "./serve.mjs";
+import { pageSetUp } from "./setup.mjs";
 
 const BUDGET_BYTES = 600_000;
 
-let server, browser;
-
-before(async () => {
-  server = await serve();
-  browser = await launchChromium();
-});
-
-after(async () => {
-  await browser?.close();
-  await server?.close();
-});
+const env = pageSetUp();
 
 // Loads the page in `page` until its readiness mark; resolves to the bytes transferred and what
 // the server answered meanwhile.
-async function load(page, go = () => page.goto(server.url)) {
+async function load(page, go = () => page.goto(env.server.url)) {
   const sizes = [];
   const urls = [];
   const onFinished = (request) => {
@@ -33,16 +22,16 @@ async function load(page, go = () => page.goto(server.url)) {
     sizes.push(request.sizes().then((s) => s.responseHeadersSize + s.responseBodySize));
   };
   page.on("requestfinished", onFinished);
-  const first = server.requests.length;
+  const first = env.server.requests.length;
   await go();
   await page.waitForFunction(() => window.cdcr?.readyAt !== undefined && !document.getElementById("run").disabled, null, { timeout: 60_000 });
   await page.waitForTimeout(300); // the last requestfinished events
   page.off("requestfinished", onFinished);
-  return { bytes: (await Promise.all(sizes)).reduce((a, b) => a + b, 0), urls, answered: server.requests.slice(first) };
+  return { bytes: (await Promise.all(sizes)).reduce((a, b) => a + b, 0), urls, answered: env.server.requests.slice(first) };
 }
 
 test("a cold load transfers at most 600 KB and the wasm once", async () => {
-  const context = await browser.newContext();
+  const context = await env.browser.newContext();
   const page = await context.newPage();
   const errors = [];
   page.on("pageerror", (e) => errors.push(String(e)));
@@ -61,7 +50,7 @@ test("a cold load transfers at most 600 KB and the wasm once", async () => {
 });
 
 test("a second load sends no bodies: every file is revalidated with a 304", async () => {
-  const context = await browser.newContext();
+  const context = await env.browser.newContext();
   const page = await context.newPage();
   await load(page);
   const { answered } = await load(page, () => page.reload());
