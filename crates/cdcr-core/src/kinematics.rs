@@ -167,6 +167,22 @@ pub struct ShapeTerms {
 }
 
 impl ShapeTerms {
+    /// `g(θ)` and `h(θ)` by their Taylor series alone, as [`at`](Self::at) evaluates them below
+    /// [`SERIES_THRESHOLD`] (the same operations, so the same bits). Branch-free, for callers
+    /// that select between it and the closed forms lane by lane.
+    #[inline(always)]
+    pub(crate) fn series(t: f64) -> (f64, f64) {
+        let t2 = t * t;
+        // Horner forms of the series, enough terms for full double precision at |θ| < 0.1.
+        let g = t
+            * (0.5
+                - t2 * (1.0 / 24.0
+                    - t2 * (1.0 / 720.0 - t2 * (1.0 / 40_320.0 - t2 * (1.0 / 3_628_800.0)))));
+        let h = 1.0
+            - t2 * (1.0 / 6.0 - t2 * (1.0 / 120.0 - t2 * (1.0 / 5_040.0 - t2 * (1.0 / 362_880.0))));
+        (g, h)
+    }
+
     /// Evaluates the shape functions at `θ` (rad, any sign: `g` and its even derivatives are
     /// odd in `θ`, `h` is even), by Taylor series below 0.1 rad and closed forms above.
     #[must_use]
@@ -174,14 +190,7 @@ impl ShapeTerms {
         let t = theta;
         if t.abs() < SERIES_THRESHOLD {
             let t2 = t * t;
-            // Horner forms of the series, enough terms for full double precision at |θ| < 0.1.
-            let g = t
-                * (0.5
-                    - t2 * (1.0 / 24.0
-                        - t2 * (1.0 / 720.0 - t2 * (1.0 / 40_320.0 - t2 * (1.0 / 3_628_800.0)))));
-            let h = 1.0
-                - t2 * (1.0 / 6.0
-                    - t2 * (1.0 / 120.0 - t2 * (1.0 / 5_040.0 - t2 * (1.0 / 362_880.0))));
+            let (g, h) = Self::series(t);
             let dg = 0.5
                 - t2 * (1.0 / 8.0
                     - t2 * (1.0 / 144.0 - t2 * (1.0 / 5_760.0 - t2 * (1.0 / 403_200.0))));

@@ -49,6 +49,18 @@
 //! conditional `±2π` when no rollout in the box can lag by 2π over the horizon (by [`wrap_angle`]
 //! otherwise). The recurrence drifts by about one rounding per step (≈ 1e-15 over a horizon);
 //! every operation runs in a fixed order, so the bits are the same on every target.
+//!
+//! The swarm is rolled out four particles at a time: each operation of a horizon step runs across
+//! them in a loop the compiler vectorises (two `f64` lanes per instruction natively, and in
+//! WebAssembly's `simd128`), whose independent iterations also hide the recurrences' latency
+//! that one rollout alone waits on. A lane rounds as the scalar operation does, and every choice
+//! the scalar code made by a branch is made per lane to the same effect: the turns' sines and
+//! cosines come from libm's own `sincos` kernel evaluated lane by lane (the same polynomials in
+//! the same order, so the same bits, for every turn within π/4, the library itself beyond);
+//! `g` and `h` take, per lane, the closed form or the series as the 0.1 rad test says, the
+//! series computed only when some lane needs it; the padding lanes of a last, partial block are
+//! computed and dropped. So each particle's cost is the one its rollout alone gives, bit for
+//! bit, and [`RolloutObjective::assess`] runs the same code on one lane.
 
 use core::f64::consts::{PI, TAU};
 
@@ -159,6 +171,173 @@ struct JointAngles {
     alpha: Rotation,
 }
 
+/// How many particles a rollout carries side by side: every operation of a horizon step runs
+/// over them in a loop the compiler vectorises (and whose iterations are independent, so they
+/// overlap where one rollout's recurrences would wait on each other).
+const LANES: usize = 4;
+
+/// One value per particle of a block of [`LANES`].
+type Lanes = [f64; LANES];
+
+/// `a` where `mask` is all ones, `b` where it is zero: the bits of one of them, chosen by bit
+/// operations rather than a branch (which the compiler would otherwise form, moving each side's
+/// computation under it, and then not vectorise the lanes).
+#[inline(always)]
+fn pick(mask: u64, a: f64, b: f64) -> f64 {
+    f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask))
+}
+
+/// The sines and cosines of [`LANES`] angles.
+#[derive(Clone, Copy, Debug, Default)]
+struct RotationLanes {
+    sin: Lanes,
+    cos: Lanes,
+}
+
+impl RotationLanes {
+    fn splat(rotation: Rotation) -> Self {
+        Self {
+            sin: [rotation.sin; LANES],
+            cos: [rotation.cos; LANES],
+        }
+    }
+
+    /// Each angle plus `turn`'s, by [`Rotation::by`].
+    #[inline(always)]
+    fn turn_by(&mut self, turn: &Self) {
+        for p in 0..LANES {
+            let turned = Rotation {
+                sin: self.sin[p],
+                cos: self.cos[p],
+            }
+            .by(Rotation {
+                sin: turn.sin[p],
+                cos: turn.cos[p],
+            });
+            self.sin[p] = turned.sin;
+            self.cos[p] = turned.cos;
+        }
+    }
+
+    /// `first` followed by each of these angles, `first.by(self[p])` (the order matters for
+    /// the bits: [`Rotation::by`] is not symmetric in rounding).
+    #[inline(always)]
+    fn after(&self, first: Rotation) -> Self {
+        let mut out = Self::default();
+        for p in 0..LANES {
+            let turned = first.by(Rotation {
+                sin: self.sin[p],
+                cos: self.cos[p],
+            });
+            out.sin[p] = turned.sin;
+            out.cos[p] = turned.cos;
+        }
+        out
+    }
+}
+
+/// The joint states of [`LANES`] rollouts, as [`JointAngles`].
+#[derive(Clone, Copy, Debug, Default)]
+struct JointLanes {
+    theta: Lanes,
+    half_theta: RotationLanes,
+    alpha: RotationLanes,
+}
+
+impl JointLanes {
+    fn splat(at: &JointAngles) -> Self {
+        Self {
+            theta: [at.theta; LANES],
+            half_theta: RotationLanes::splat(at.half_theta),
+            alpha: RotationLanes::splat(at.alpha),
+        }
+    }
+}
+
+/// The [`StepTurn`]s of [`LANES`] rates.
+#[derive(Clone, Copy, Debug, Default)]
+struct TurnLanes {
+    half_theta: RotationLanes,
+    alpha: RotationLanes,
+}
+
+impl TurnLanes {
+    /// [`StepTurn::of`] each rate, bit for bit: the same angles, through [`sincos_lanes`].
+    #[inline(always)]
+    fn of(rate: &[Lanes; CONTROL_DIM], period: f64) -> Self {
+        let (mut half, mut alpha) = ([0.0; LANES], [0.0; LANES]);
+        for p in 0..LANES {
+            half[p] = 0.5 * (period * rate[0][p]);
+            alpha[p] = period * rate[1][p];
+        }
+        Self {
+            half_theta: sincos_lanes(&half),
+            alpha: sincos_lanes(&alpha),
+        }
+    }
+}
+
+/// `libm::sincos` of each angle, bit for bit, vectorisable where every `|x|` is within `π/4`
+/// (a rollout's turn over one period, `T·h` or `T·θ̇/2`, is far inside it).
+///
+/// There `libm::sincos` (0.2, after FreeBSD's `s_sincos.c`) evaluates its kernels `k_sin(x, 0,
+/// 0)` and `k_cos(x, 0)` (or returns `(x, 1)` below `2⁻²⁷·√2`): this is the same polynomials,
+/// constants and order of operations, so the same bits, with the choice made by [`pick`]
+/// instead of a branch. If any lane is outside (`|x| > π/4`, or not finite), every lane calls
+/// `libm::sincos`. `sincos_lanes_is_libms` checks the bits against the library's.
+#[inline(always)]
+fn sincos_lanes(x: &Lanes) -> RotationLanes {
+    // The kernels' coefficients, from the words libm's source gives beside their decimals.
+    const S1: f64 = f64::from_bits(0xbfc55555_55555549);
+    const S2: f64 = f64::from_bits(0x3f811111_1110f8a6);
+    const S3: f64 = f64::from_bits(0xbf2a01a0_19c161d5);
+    const S4: f64 = f64::from_bits(0x3ec71de3_57b1fe7d);
+    const S5: f64 = f64::from_bits(0xbe5ae5e6_8a2b9ceb);
+    const S6: f64 = f64::from_bits(0x3de5d93a_5acfd57c);
+    const C1: f64 = f64::from_bits(0x3fa55555_5555554c);
+    const C2: f64 = f64::from_bits(0xbf56c16c_16c15177);
+    const C3: f64 = f64::from_bits(0x3efa01a0_19cb1590);
+    const C4: f64 = f64::from_bits(0xbe927e4f_809c52ad);
+    const C5: f64 = f64::from_bits(0x3e21ee9e_bdb4b1c4);
+    const C6: f64 = f64::from_bits(0xbda8fae9_be8838d4);
+    // |x| ≲ π/4 and |x| < 2⁻²⁷·√2, on the high word as libm tests them.
+    let high = |x: f64| ((x.to_bits() >> 32) as u32) & 0x7fff_ffff;
+    let mut out = RotationLanes::default();
+    if x.iter().any(|&x| high(x) > 0x3fe9_21fb) {
+        for p in 0..LANES {
+            (out.sin[p], out.cos[p]) = libm::sincos(x[p]);
+        }
+        return out;
+    }
+    for p in 0..LANES {
+        let x = x[p];
+        let y = 0.0;
+        // k_sin(x, 0, 0).
+        let z = x * x;
+        let w = z * z;
+        let r = S2 + z * (S3 + z * S4) + z * w * (S5 + z * S6);
+        let v = z * x;
+        let sin = x + v * (S1 + z * r);
+        // k_cos(x, 0).
+        let r = z * (C1 + z * (C2 + z * C3)) + w * w * (C4 + z * (C5 + z * C6));
+        let hz = 0.5 * z;
+        let w = 1.0 - hz;
+        let cos = w + (((1.0 - w) - hz) + (z * r - x * y));
+        let tiny = u64::from(high(x) < 0x3e46_a09e).wrapping_neg();
+        out.sin[p] = pick(tiny, x, sin);
+        out.cos[p] = pick(tiny, 1.0, cos);
+    }
+    out
+}
+
+/// [`RolloutCost`]s of [`LANES`] rollouts.
+#[derive(Clone, Copy, Debug)]
+struct LaneCosts {
+    cost: Lanes,
+    slack: Lanes,
+    control_violation: Lanes,
+}
+
 /// The per-step rotations of a constant rate `h` over one period: `T·θ̇/2` and `T·α̇`.
 #[derive(Clone, Copy, Debug, Default)]
 struct StepTurn {
@@ -172,15 +351,6 @@ impl StepTurn {
         Self {
             half_theta: Rotation::of(0.5 * (period * rate[0])),
             alpha: Rotation::of(period * rate[1]),
-        }
-    }
-
-    /// This turn followed by `other`.
-    #[inline(always)]
-    fn by(self, other: Self) -> Self {
-        Self {
-            half_theta: self.half_theta.by(other.half_theta),
-            alpha: self.alpha.by(other.alpha),
         }
     }
 }
@@ -347,59 +517,89 @@ impl RolloutObjective {
                 got: increments.len(),
             });
         }
-        Ok(self.rollout(increments, 1, 0))
+        let value = self.rollouts(increments, 1, 0);
+        Ok(RolloutCost {
+            cost: value.cost[0],
+            slack: value.slack[0],
+            control_violation: value.control_violation[0],
+        })
     }
 
-    /// The rollout of particle `i` of a swarm of `count` stored coordinate-major in `x`.
+    /// The costs of the particles `first..first + LANES` (those that exist) of a swarm of
+    /// `count` stored coordinate-major in `x`.
     #[inline(always)]
-    fn rollout(&self, x: &[f64], count: usize, i: usize) -> RolloutCost {
-        if self.feedforward {
-            self.rollout_on_path(x, count, i)
-        } else {
-            self.rollout_held(x, count, i)
+    fn rollouts(&self, x: &[f64], count: usize, first: usize) -> LaneCosts {
+        match (self.feedforward, self.wrap_once) {
+            (true, true) => self.rollouts_on_path::<true>(x, count, first),
+            (true, false) => self.rollouts_on_path::<false>(x, count, first),
+            (false, true) => self.rollouts_held::<true>(x, count, first),
+            (false, false) => self.rollouts_held::<false>(x, count, first),
         }
     }
 
-    /// The squared excess of the fastest cable over the bound (eq 29) at the rollout's state
-    /// `at` under the rate `h`, (cm/s)²; 0 when within it or unbounded.
+    /// Coordinate `c` of the particles `first..first + LANES`, 0 for those past `count`.
     #[inline(always)]
-    fn cable_excess(&self, at: &JointAngles, h: [f64; CONTROL_DIM]) -> f64 {
-        match self.cable {
-            Some((r, v)) => {
-                let along = r * h[0];
-                let across = r * at.theta.max(0.0) * h[1];
-                let (s, c) = (at.alpha.sin, at.alpha.cos);
+    fn coordinate(x: &[f64], count: usize, first: usize, c: usize) -> Lanes {
+        let mut out = [0.0; LANES];
+        let n = LANES.min(count - first);
+        let start = c * count + first;
+        out[..n].copy_from_slice(&x[start..start + n]);
+        out
+    }
+
+    /// Adds the squared excess of the fastest cable over the bound (eq 29) at the rollouts'
+    /// states `at` under the rates `h` to `violation`, (cm/s)²; nothing when within it or
+    /// unbounded (adding 0 to a sum of squares, which is never −0, leaves its bits).
+    #[inline(always)]
+    fn add_cable_excess(&self, at: &JointLanes, h: &[Lanes; CONTROL_DIM], violation: &mut Lanes) {
+        if let Some((r, v)) = self.cable {
+            for p in 0..LANES {
+                let along = r * h[0][p];
+                let across = r * at.theta[p].max(0.0) * h[1][p];
+                let (s, c) = (at.alpha.sin[p], at.alpha.cos[p]);
                 let fastest = (along * c - across * s)
                     .abs()
                     .max((along * s + across * c).abs());
                 let excess = (fastest - v).max(0.0);
-                excess * excess
+                violation[p] += excess * excess;
             }
-            None => 0.0,
         }
     }
 
-    /// The rollout following the reference's rates: `h(k+j) = h_d(k+j) + w̃(k+j)`.
+    /// The rollouts following the reference's rates: `h(k+j) = h_d(k+j) + w̃(k+j)`.
     #[inline(always)]
-    fn rollout_on_path(&self, x: &[f64], count: usize, i: usize) -> RolloutCost {
+    fn rollouts_on_path<const WRAP_ONCE: bool>(
+        &self,
+        x: &[f64],
+        count: usize,
+        first: usize,
+    ) -> LaneCosts {
         let period = self.period;
         let c = &self.weights.increment;
         let md = self.horizon.control;
 
-        let first = [x[i], x[count + i]];
+        let dw = [
+            Self::coordinate(x, count, first, 0),
+            Self::coordinate(x, count, first, 1),
+        ];
         // w̃(k) = w̃(k−1) + Δw(k).
-        let mut error = [self.held[0] + first[0], self.held[1] + first[1]];
-        let mut increments = c[0] * first[0] * first[0] + c[1] * first[1] * first[1];
-        let mut control_violation = 0.0;
+        let mut error = [[0.0; LANES]; CONTROL_DIM];
+        let mut increments = [0.0; LANES];
+        for p in 0..LANES {
+            error[0][p] = self.held[0] + dw[0][p];
+            error[1][p] = self.held[1] + dw[1][p];
+            increments[p] = c[0] * dw[0][p] * dw[0][p] + c[1] * dw[1][p] * dw[1][p];
+        }
+        let mut control_violation = [0.0; LANES];
         // The turn of w̃ over one period, and the step's whole turn (h_d's, then w̃'s).
-        let mut own = StepTurn::of(error, period);
+        let mut own = TurnLanes::of(&error, period);
         let mut turn = own;
 
         // Θ(k+j); and the lag T·Σ w̃ behind the path of the reference's rates, in θ and α.
-        let mut at = self.start;
-        let (mut lag_theta, mut lag_alpha) = (0.0, 0.0);
-        let mut tracking = 0.0;
-        let mut worst: f64 = 0.0;
+        let mut at = JointLanes::splat(&self.start);
+        let (mut lag_theta, mut lag_alpha) = ([0.0; LANES], [0.0; LANES]);
+        let mut tracking = [0.0; LANES];
+        let mut worst = [0.0; LANES];
 
         for (j, target) in self.targets.iter().enumerate() {
             if j < md {
@@ -407,150 +607,226 @@ impl RolloutObjective {
                     // w̃(k+j) = w̃(k+j−1) + Δw(k+j); the bounds of h_d(k+j) + w̃(k+j) as
                     // penalties.
                     for d in 0..CONTROL_DIM {
-                        let dw = x[(CONTROL_DIM * j + d) * count + i];
-                        error[d] += dw;
-                        increments += c[d] * dw * dw;
-                        let rate = target.rate[d] + error[d];
-                        let v = (rate - self.control_max[d])
-                            .max(self.control_min[d] - rate)
-                            .max(0.0);
-                        control_violation += v * v;
+                        let dw = Self::coordinate(x, count, first, CONTROL_DIM * j + d);
+                        for p in 0..LANES {
+                            error[d][p] += dw[p];
+                            increments[p] += c[d] * dw[p] * dw[p];
+                            let rate = target.rate[d] + error[d][p];
+                            let v = (rate - self.control_max[d])
+                                .max(self.control_min[d] - rate)
+                                .max(0.0);
+                            control_violation[p] += v * v;
+                        }
                     }
-                    own = StepTurn::of(error, period);
+                    own = TurnLanes::of(&error, period);
                 }
-                turn = target.reference_turn.by(own);
-                control_violation +=
-                    self.cable_excess(&at, [target.rate[0] + error[0], target.rate[1] + error[1]]);
+                turn.half_theta = own.half_theta.after(target.reference_turn.half_theta);
+                turn.alpha = own.alpha.after(target.reference_turn.alpha);
+                let mut rate = [[0.0; LANES]; CONTROL_DIM];
+                for p in 0..LANES {
+                    rate[0][p] = target.rate[0] + error[0][p];
+                    rate[1][p] = target.rate[1] + error[1][p];
+                }
+                self.add_cable_excess(&at, &rate, &mut control_violation);
             } else {
                 // w̃ is held: the turn changes only where the reference's rate does.
                 if target.rate_changed[0] {
-                    turn.half_theta = target.reference_turn.half_theta.by(own.half_theta);
+                    turn.half_theta = own.half_theta.after(target.reference_turn.half_theta);
                 }
                 if target.rate_changed[1] {
-                    turn.alpha = target.reference_turn.alpha.by(own.alpha);
+                    turn.alpha = own.alpha.after(target.reference_turn.alpha);
                 }
             }
             // Θ(k+j+1) = Θ(k+j) + T·h(k+j), and the angle-addition recurrences alongside.
-            lag_theta += period * error[0];
-            lag_alpha += period * error[1];
-            at.theta = target.path_theta + lag_theta;
-            at.half_theta = at.half_theta.by(turn.half_theta);
-            at.alpha = at.alpha.by(turn.alpha);
-            self.score(target, &at, lag_alpha, &mut tracking, &mut worst);
+            for p in 0..LANES {
+                lag_theta[p] += period * error[0][p];
+                lag_alpha[p] += period * error[1][p];
+                at.theta[p] = target.path_theta + lag_theta[p];
+            }
+            at.half_theta.turn_by(&turn.half_theta);
+            at.alpha.turn_by(&turn.alpha);
+            self.score_any::<WRAP_ONCE>(target, &at, &lag_alpha, &mut tracking, &mut worst);
         }
-        RolloutCost {
-            cost: tracking + increments + self.weights.slack * worst * worst,
-            slack: worst,
-            control_violation,
-        }
+        self.total(&tracking, &increments, &worst, control_violation)
     }
 
-    /// The rollout holding the actual control: `h(k+j) = h(k−1) + Σ Δw`.
+    /// The rollouts holding the actual control: `h(k+j) = h(k−1) + Σ Δw`.
     #[inline(always)]
-    fn rollout_held(&self, x: &[f64], count: usize, i: usize) -> RolloutCost {
+    fn rollouts_held<const WRAP_ONCE: bool>(
+        &self,
+        x: &[f64],
+        count: usize,
+        first: usize,
+    ) -> LaneCosts {
         let period = self.period;
         let c = &self.weights.increment;
         let md = self.horizon.control;
 
-        let first = [x[i], x[count + i]];
-        let mut rate = [self.held[0] + first[0], self.held[1] + first[1]];
-        let mut increments = c[0] * first[0] * first[0] + c[1] * first[1] * first[1];
-        let mut control_violation = 0.0;
-        let mut turn = StepTurn::of(rate, period);
+        let dw = [
+            Self::coordinate(x, count, first, 0),
+            Self::coordinate(x, count, first, 1),
+        ];
+        let mut rate = [[0.0; LANES]; CONTROL_DIM];
+        let mut increments = [0.0; LANES];
+        for p in 0..LANES {
+            rate[0][p] = self.held[0] + dw[0][p];
+            rate[1][p] = self.held[1] + dw[1][p];
+            increments[p] = c[0] * dw[0][p] * dw[0][p] + c[1] * dw[1][p] * dw[1][p];
+        }
+        let mut control_violation = [0.0; LANES];
+        let mut turn = TurnLanes::of(&rate, period);
 
         // Θ(k+j), and the turn α(k+j) − α(k).
-        let mut at = self.start;
-        let mut turned = 0.0;
-        let mut tracking = 0.0;
-        let mut worst: f64 = 0.0;
+        let mut at = JointLanes::splat(&self.start);
+        let mut turned = [0.0; LANES];
+        let mut tracking = [0.0; LANES];
+        let mut worst = [0.0; LANES];
 
         for (j, target) in self.targets.iter().enumerate() {
             if j > 0 && j < md {
                 // h(k+j) = h(k+j−1) + Δw(k+j), its bounds as penalties.
                 for d in 0..CONTROL_DIM {
-                    let dw = x[(CONTROL_DIM * j + d) * count + i];
-                    rate[d] += dw;
-                    increments += c[d] * dw * dw;
-                    let v = (rate[d] - self.control_max[d])
-                        .max(self.control_min[d] - rate[d])
-                        .max(0.0);
-                    control_violation += v * v;
+                    let dw = Self::coordinate(x, count, first, CONTROL_DIM * j + d);
+                    for p in 0..LANES {
+                        rate[d][p] += dw[p];
+                        increments[p] += c[d] * dw[p] * dw[p];
+                        let v = (rate[d][p] - self.control_max[d])
+                            .max(self.control_min[d] - rate[d][p])
+                            .max(0.0);
+                        control_violation[p] += v * v;
+                    }
                 }
-                turn = StepTurn::of(rate, period);
+                turn = TurnLanes::of(&rate, period);
             }
             if j < md {
-                control_violation += self.cable_excess(&at, rate);
+                self.add_cable_excess(&at, &rate, &mut control_violation);
             }
             // Θ(k+j+1) = Θ(k+j) + T·h(k+j), and the angle-addition recurrences alongside.
-            at.theta += period * rate[0];
-            turned += period * rate[1];
-            at.half_theta = at.half_theta.by(turn.half_theta);
-            at.alpha = at.alpha.by(turn.alpha);
-            self.score(target, &at, turned, &mut tracking, &mut worst);
+            for p in 0..LANES {
+                at.theta[p] += period * rate[0][p];
+                turned[p] += period * rate[1][p];
+            }
+            at.half_theta.turn_by(&turn.half_theta);
+            at.alpha.turn_by(&turn.alpha);
+            self.score_any::<WRAP_ONCE>(target, &at, &turned, &mut tracking, &mut worst);
         }
-        RolloutCost {
-            cost: tracking + increments + self.weights.slack * worst * worst,
-            slack: worst,
-            control_violation,
+        self.total(&tracking, &increments, &worst, control_violation)
+    }
+
+    /// [`score`](Self::score), with the Taylor series of `g` and `h` evaluated only where a lane
+    /// needs it (mostly none does: `θ` is rarely below 0.1 rad).
+    #[inline(always)]
+    fn score_any<const WRAP_ONCE: bool>(
+        &self,
+        target: &StepTarget,
+        at: &JointLanes,
+        lag: &Lanes,
+        tracking: &mut Lanes,
+        worst: &mut Lanes,
+    ) {
+        if at.theta.iter().any(|t| t.abs() < SERIES_THRESHOLD) {
+            self.score::<WRAP_ONCE, true>(target, at, lag, tracking, worst);
+        } else {
+            self.score::<WRAP_ONCE, false>(target, at, lag, tracking, worst);
         }
     }
 
-    /// Adds the weighted squared error of the rollout's state at `at` to `tracking`, and its
-    /// state-bound violations to `worst`; `lag` is the rollout's `α` lag behind the target's
-    /// path, added to its `alpha_offset`.
+    /// Adds the weighted squared error of the rollouts' states at `at` to `tracking`, and their
+    /// state-bound violations to `worst`; `lag` is each rollout's `α` lag behind the target's
+    /// path, added to its `alpha_offset`. `WRAP_ONCE` is [`wrap_once`](Self::wrap_once);
+    /// `SERIES` whether any lane's `|θ|` is below [`SERIES_THRESHOLD`].
+    ///
+    /// Branch-free, so that the lanes vectorise: with `SERIES`, both forms of `g` and `h` are
+    /// computed and the one the scalar branch would take is picked (the other, `0/0` at `θ = 0`,
+    /// is dropped); without, every lane takes the closed form, as the branch would.
     #[inline(always)]
-    fn score(
+    fn score<const WRAP_ONCE: bool, const SERIES: bool>(
         &self,
         target: &StepTarget,
-        at: &JointAngles,
-        lag: f64,
-        tracking: &mut f64,
-        worst: &mut f64,
+        at: &JointLanes,
+        lag: &Lanes,
+        tracking: &mut Lanes,
+        worst: &mut Lanes,
     ) {
         let (l, b) = (self.length, &self.weights.state);
-        let theta = at.theta;
-        // g(θ) = (1 − cos θ)/θ, h(θ) = sin θ/θ (eq 6).
-        let (g, h) = if theta.abs() < SERIES_THRESHOLD {
-            let shape = ShapeTerms::at(theta);
-            (shape.g, shape.h)
-        } else {
-            let scale = 2.0 * at.half_theta.sin / theta;
-            (scale * at.half_theta.sin, scale * at.half_theta.cos)
-        };
-        let lg = l * g;
-        let raw = target.alpha_offset + lag;
-        let error_alpha = if !self.wrap_once {
-            wrap_angle(raw)
-        } else if raw > PI {
-            raw - TAU
-        } else if raw <= -PI {
-            raw + TAU
-        } else {
-            raw
-        };
-        let target = &target.state;
-        let state = [
-            lg * at.alpha.cos,
-            lg * at.alpha.sin,
-            l * h,
-            theta,
-            target[4] + error_alpha,
-        ];
-        let error = [
-            state[0] - target[0],
-            state[1] - target[1],
-            state[2] - target[2],
-            state[3] - target[3],
-            error_alpha,
-        ];
-        *tracking += b[0] * error[0] * error[0]
-            + b[1] * error[1] * error[1]
-            + b[2] * error[2] * error[2]
-            + b[3] * error[3] * error[3]
-            + b[4] * error[4] * error[4];
+        let goal = &target.state;
+        let mut state = [[0.0; LANES]; STATE_DIM];
+        for p in 0..LANES {
+            let theta = at.theta[p];
+            let (sin, cos) = (at.half_theta.sin[p], at.half_theta.cos[p]);
+            // g(θ) = (1 − cos θ)/θ, h(θ) = sin θ/θ (eq 6).
+            let scale = 2.0 * sin / theta;
+            let closed = (scale * sin, scale * cos);
+            let (g, h) = if SERIES {
+                let series = ShapeTerms::series(theta);
+                let mask = u64::from(theta.abs() < SERIES_THRESHOLD).wrapping_neg();
+                (
+                    pick(mask, series.0, closed.0),
+                    pick(mask, series.1, closed.1),
+                )
+            } else {
+                closed
+            };
+            let lg = l * g;
+            let raw = target.alpha_offset + lag[p];
+            let error_alpha = if WRAP_ONCE {
+                // One conditional ±2π (the two conditions exclude each other).
+                let below = if raw > PI { raw - TAU } else { raw };
+                if raw <= -PI { raw + TAU } else { below }
+            } else {
+                wrap_angle(raw)
+            };
+            let s = [
+                lg * at.alpha.cos[p],
+                lg * at.alpha.sin[p],
+                l * h,
+                theta,
+                goal[4] + error_alpha,
+            ];
+            let error = [
+                s[0] - goal[0],
+                s[1] - goal[1],
+                s[2] - goal[2],
+                s[3] - goal[3],
+                error_alpha,
+            ];
+            tracking[p] += b[0] * error[0] * error[0]
+                + b[1] * error[1] * error[1]
+                + b[2] * error[2] * error[2]
+                + b[3] * error[3] * error[3]
+                + b[4] * error[4] * error[4];
+            state[0][p] = s[0];
+            state[1][p] = s[1];
+            state[2][p] = s[2];
+            state[3][p] = s[3];
+            state[4][p] = s[4];
+        }
         for limit in &self.limits {
-            let v = state[limit.component];
-            *worst = worst.max(limit.lower - v).max(v - limit.upper);
+            let values = &state[limit.component];
+            for p in 0..LANES {
+                let v = values[p];
+                worst[p] = worst[p].max(limit.lower - v).max(v - limit.upper);
+            }
+        }
+    }
+
+    /// The rollouts' costs from their parts.
+    #[inline(always)]
+    fn total(
+        &self,
+        tracking: &Lanes,
+        increments: &Lanes,
+        worst: &Lanes,
+        control_violation: Lanes,
+    ) -> LaneCosts {
+        let mut cost = [0.0; LANES];
+        for p in 0..LANES {
+            cost[p] = tracking[p] + increments[p] + self.weights.slack * worst[p] * worst[p];
+        }
+        LaneCosts {
+            cost,
+            slack: *worst,
+            control_violation,
         }
     }
 }
@@ -570,9 +846,11 @@ impl SwarmObjective for RolloutObjective {
 
     fn evaluate(&mut self, x: &[f64], cost: &mut [f64]) {
         let count = cost.len();
-        for (i, out) in cost.iter_mut().enumerate() {
-            let value = self.rollout(x, count, i);
-            *out = value.cost + self.penalty * value.control_violation;
+        for (block, out) in cost.chunks_mut(LANES).enumerate() {
+            let value = self.rollouts(x, count, block * LANES);
+            for (p, out) in out.iter_mut().enumerate() {
+                *out = value.cost[p] + self.penalty * value.control_violation[p];
+            }
         }
     }
 }
@@ -993,6 +1271,102 @@ mod tests {
             .assess(&[0.3, 0.0, 0.0, 0.0, -0.3, 0.0])
             .expect("length");
         assert_eq!(within.control_violation, 0.0);
+    }
+
+    #[test]
+    fn sincos_lanes_is_libms() {
+        // A spread over ±1 rad (past π/4, where the lanes fall back to libm), small angles, and
+        // the edges of libm's two tests.
+        let mut seed = 0x2545_f491_4f6c_dd1d_u64;
+        let mut uniform = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            #[allow(clippy::cast_precision_loss)]
+            let u = (seed >> 11) as f64 / (1_u64 << 53) as f64;
+            2.0 * u - 1.0
+        };
+        let mut cases = vec![
+            0.0,
+            -0.0,
+            1e-310,
+            -1e-310,
+            f64::MIN_POSITIVE,
+            f64::from_bits(0x3e46_a09d_ffff_ffff),
+            f64::from_bits(0x3e46_a09e_0000_0000),
+            f64::from_bits(0x3fe9_21fb_ffff_ffff),
+            -f64::from_bits(0x3fe9_21fb_ffff_ffff),
+            f64::from_bits(0x3fe9_21fc_0000_0000),
+            core::f64::consts::FRAC_PI_4,
+            f64::NAN,
+            f64::INFINITY,
+        ];
+        for _ in 0..20_000 {
+            let u = uniform();
+            cases.extend([u, 0.8 * u, 0.05 * u, 1e-8 * u]);
+        }
+        let same = |a: f64, b: f64| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+        for &x in &cases {
+            // Alone, and among in-range neighbours.
+            let mut together = [0.3; LANES];
+            (together[0], together[LANES - 1]) = (-0.7, 1e-10);
+            together[1] = x;
+            for lanes in [[x; LANES], together] {
+                let got = sincos_lanes(&lanes);
+                for p in 0..LANES {
+                    let (sin, cos) = libm::sincos(lanes[p]);
+                    assert!(
+                        same(got.sin[p], sin) && same(got.cos[p], cos),
+                        "{:e}: ({:e}, {:e}) vs libm ({sin:e}, {cos:e})",
+                        lanes[p],
+                        got.sin[p],
+                        got.cos[p]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_swarm_is_scored_as_its_particles_one_by_one() {
+        // A swarm that fills two blocks of lanes and part of a third, on both rollouts, with
+        // one and three increments, from a bend where some particles' θ passes below 0.1 rad
+        // (the series of g and h) and others stay above.
+        let reference = circle();
+        let k = 5;
+        let mut measured = reference.samples[k].state;
+        measured[3] = 0.12;
+        let count = 2 * LANES + 3;
+        for (md, reference_feedforward) in [(1, true), (3, true), (1, false), (3, false)] {
+            let mut nonlinear = controller(NmpcConfig {
+                horizon: Horizon::new(20, md),
+                reference_feedforward,
+                ..NmpcConfig::default()
+            });
+            nonlinear.set_previous_control([-0.1, 0.8]);
+            let mut objective = nonlinear
+                .objective(&measured, &reference.window(k))
+                .expect("finite")
+                .clone();
+            let dim = objective.dim();
+            let mut x = vec![0.0; dim * count];
+            for d in 0..dim {
+                for i in 0..count {
+                    #[allow(clippy::cast_precision_loss)]
+                    let t = ((i * 7 + d * 3) % count) as f64 / (count - 1) as f64;
+                    x[d * count + i] =
+                        objective.lower()[d] + t * (objective.upper()[d] - objective.lower()[d]);
+                }
+            }
+            let mut cost = vec![0.0; count];
+            objective.evaluate(&x, &mut cost);
+            for (i, &c) in cost.iter().enumerate() {
+                let particle: Vec<f64> = (0..dim).map(|d| x[d * count + i]).collect();
+                let value = objective.assess(&particle).expect("length");
+                let expected = value.cost + objective.penalty * value.control_violation;
+                assert_eq!(c.to_bits(), expected.to_bits(), "md {md}, particle {i}");
+            }
+        }
     }
 
     #[test]
