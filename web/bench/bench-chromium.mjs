@@ -14,10 +14,11 @@ const browser = await chromium.launch({
 try {
   const page = await browser.newPage();
   const repeat = process.argv[2] ?? "3";
-  await page.goto(`${server.url}bench/index.html?repeat=${repeat}`);
+  const pkg = process.argv[3] ?? "pkg"; // web/pkg, or e.g. pkg-nosimd
+  await page.goto(`${server.url}bench/index.html?repeat=${repeat}&pkg=${pkg}`);
   await page.waitForFunction(() => window.benchResult !== undefined, null, { timeout: 300_000 });
   const result = await page.evaluate(() => window.benchResult);
-  console.log(JSON.stringify({ browser: browser.version(), ...result }, null, 2));
+  console.log(JSON.stringify({ browser: browser.version(), pkg, ...result }, null, 2));
 } finally {
   await browser.close();
   await server.close();

@@ -7,6 +7,12 @@
 // "swarm" and "error" from whichever worker holds the controller. Each experiment is stepped by
 // one worker exactly as a lone worker steps it, so the numbers are the same bit for bit.
 //
+// Runs are placed by what they last cost: each controller's median solver time per step, from
+// its last result, the slowest first, each onto the worker with the least work so far (the
+// longest-processing-time rule); a controller not yet measured counts as the slowest measured
+// one, and before any result they are shared out in turn. With four controllers on two
+// workers, QPSO-NMPC (ten times the others' step) then runs alone.
+//
 // `first` is the page's worker (started by index.html); `make()` makes another (given the
 // compiled core, as boot.js does); `size` workers at most. The extra workers are made when the
 // page is idle after the first is ready, or at the first start that needs them.
@@ -18,6 +24,7 @@ export function experimentPool(first, make, size) {
   let placed = []; // per run of the start, in the page's order: [worker index, index within it]
   let active = []; // the worker indices that hold runs of the current start
   let owner = new Map(); // controller → worker index
+  const cost = new Map(); // controller → its last median solver time per step, µs
   const progress = new Map(); // worker index → its latest progress of the current run
   const results = new Map(); // worker index → its latest result of the current run
   // The merged results owed to the page, oldest first: each the set of workers whose result it
@@ -54,6 +61,10 @@ export function experimentPool(first, make, size) {
       const { got } = rounds.shift();
       const of = new Map(active.map((i) => [i, got.get(i) ?? results.get(i)]));
       const runs = placed.map(([i, k]) => of.get(i).runs[k]);
+      for (const r of runs) {
+        const us = r?.metrics?.solver_time_median_us;
+        if (Number.isFinite(us) && us > 0) cost.set(r.controller, us);
+      }
       emit({ type: "result", run, ...merged(of), runs });
     }
   }
@@ -85,30 +96,51 @@ export function experimentPool(first, make, size) {
 
   const post = (w, data, transfer) => workers[w].postMessage(data, transfer);
 
+  // The worker index of each run, in the page's order.
+  function place(runs, n) {
+    const known = runs.map((r) => cost.get(r.controller)).filter((c) => c !== undefined);
+    if (known.length === 0) return runs.map((_, j) => j % n);
+    const unknown = Math.max(...known);
+    const order = runs.map((r, j) => [cost.get(r.controller) ?? unknown, j])
+      .sort((a, b) => b[0] - a[0] || a[1] - b[1]);
+    const load = new Array(n).fill(0);
+    const at = new Array(runs.length);
+    for (const [c, j] of order) {
+      const w = load.indexOf(Math.min(...load));
+      at[j] = w;
+      load[w] += c;
+    }
+    return at;
+  }
+
   function start(data) {
     grow(data.runs.length);
     const n = Math.max(1, Math.min(data.runs.length, workers.length));
     const shares = Array.from({ length: n }, () => []);
+    const at = place(data.runs, n);
     placed = data.runs.map((r, j) => {
-      const w = j % n;
+      const w = at[j];
       shares[w].push(r);
       return [w, shares[w].length - 1];
     });
+    // The workers with runs (every one of the first n, by either rule); any other is reset.
+    const used = shares.map((runs, w) => [runs, w]).filter(([runs]) => runs.length > 0);
     run = data.run ?? 0;
-    active = shares.map((_, w) => w);
+    active = used.map(([, w]) => w);
     owner = new Map(data.runs.map((r, j) => [r.controller, placed[j][0]]));
     progress.clear();
     results.clear();
     rounds = data.paused ? [] : [newRound()];
-    shares.forEach((runs, w) => post(w, { ...data, runs }));
-    for (let w = n; w < workers.length; w++) post(w, { type: "reset" });
+    for (const [runs, w] of used) post(w, { ...data, runs });
+    for (let w = 0; w < workers.length; w++) if (!active.includes(w)) post(w, { type: "reset" });
   }
 
   return {
     get onmessage() { return onmessage; },
     set onmessage(f) { onmessage = f; },
-    // How many workers there are now (for tests).
+    // How many workers there are now, and which holds each run of the current start (tests).
     get size() { return workers.length; },
+    get placement() { return placed.map(([w]) => w); },
     postMessage(data, transfer) {
       switch (data.type) {
         case "start": start(data); break;

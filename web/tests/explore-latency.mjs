@@ -6,10 +6,10 @@
 // and with all four (issue 18's budget: ≤ 150 ms and ≤ 500 ms). `cores` (optional) is what the
 // page's navigator says, so the experiment pool (src/pool.js) has that many workers.
 export const EXPLORE_CASES = [
-  { name: "qpso-mpc spiral (628 steps)", query: "?v=2&task=spiral&controller=qpso-mpc&plant=ideal&seed=0" },
-  { name: "3 controllers, circle (125 steps each)", query: "?v=2&task=circle&controller=qpso-mpc&plant=ideal&seed=0&compare=pso-mpc,mpc" },
-  { name: "3 linear controllers, spiral", query: "?v=2&task=spiral&controller=qpso-mpc&plant=ideal&seed=0&compare=pso-mpc,mpc" },
-  { name: "4 controllers, spiral", query: "?v=2&task=spiral&controller=qpso-mpc&plant=ideal&seed=0&compare=pso-mpc,mpc,qpso-nmpc" },
+  { name: "qpso-mpc spiral (628 steps)", query: "?v=3&task=spiral&controller=qpso-mpc&plant=ideal&seed=0" },
+  { name: "3 controllers, circle (125 steps each)", query: "?v=3&task=circle&controller=qpso-mpc&plant=ideal&seed=0&compare=pso-mpc,mpc" },
+  { name: "3 linear controllers, spiral", query: "?v=3&task=spiral&controller=qpso-mpc&plant=ideal&seed=0&compare=pso-mpc,mpc" },
+  { name: "4 controllers, spiral", query: "?v=3&task=spiral&controller=qpso-mpc&plant=ideal&seed=0&compare=pso-mpc,mpc,qpso-nmpc" },
 ];
 
 export async function exploreLatencies(browser, base, { edits = 15, cases = EXPLORE_CASES, cores = null } = {}) {

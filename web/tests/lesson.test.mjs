@@ -138,7 +138,7 @@ test("a lab-ekf link (Share) opens in a fresh page and replays the same run", as
 });
 
 test("per-axis weights from a link survive an edit to another field", async () => {
-  const { page, errors, close } = await open("?v=2&task=circle&controller=mpc&plant=ideal&seed=0&controller.weights.state=2,1.5,2,5,7&controller.weights.increment=0.05,0.08&compare=pso-mpc");
+  const { page, errors, close } = await open("?v=3&task=circle&controller=mpc&plant=ideal&seed=0&controller.weights.state=2,1.5,2,5,7&controller.weights.increment=0.05,0.08&compare=pso-mpc");
   await waitDone(page);
   await page.fill("#seed", "1");
   await page.click("#run");
@@ -160,7 +160,7 @@ test("per-axis weights from a link survive an edit to another field", async () =
 });
 
 test("compare= is de-duplicated and capped to the controllers the core has", async () => {
-  const base = "?v=2&task=setpoint&controller=mpc&plant=ideal&seed=0";
+  const base = "?v=3&task=setpoint&controller=mpc&plant=ideal&seed=0";
   const { page, close } = await open(`${base}&compare=mpc,mpc,mpc,pso-mpc,pso-mpc`);
   await waitDone(page);
   assert.deepEqual(await rows(page), ["mpc", "pso-mpc"]);
@@ -207,7 +207,7 @@ test("an empty or rejected seed is refused beside the field and beside Run, neve
 });
 
 test("a link's seed above 2⁵³ is refused, not rounded; alerts carry no Rust debug formatting", async () => {
-  const big = await open("?v=2&task=circle&controller=mpc&plant=ideal&seed=9007199254740993");
+  const big = await open("?v=3&task=circle&controller=mpc&plant=ideal&seed=9007199254740993");
   const alert = big.page.locator("[role=alert]");
   assert.equal(await alert.isVisible(), true);
   assert.match(await alert.textContent(), /seed 9007199254740993 is above 2\^53 - 1/);
@@ -433,7 +433,7 @@ test("a plot's axis is clipped to a robust range, with the values off it marked 
 });
 
 test("errors to 3 significant figures (more only where controllers differ below that); solver times to the timer's resolution", async () => {
-  const { page, close } = await open("?v=2&task=circle&controller=qpso-mpc&plant=ideal&seed=0&compare=pso-mpc,mpc");
+  const { page, close } = await open("?v=3&task=circle&controller=qpso-mpc&plant=ideal&seed=0&compare=pso-mpc,mpc");
   await waitDone(page);
   const [cells, resolution] = await page.evaluate(() => [
     [...document.querySelectorAll("#metrics td[data-metric]")].map((td) => ({ metric: td.dataset.metric, value: Number(td.dataset.value), text: td.textContent })),

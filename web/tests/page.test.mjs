@@ -167,7 +167,7 @@ test("a Share URL opened in a fresh page shows identical metrics", async () => {
   const expected = await tracking(first.page);
   await first.page.click("#share");
   const url = await first.page.inputValue("#share-url");
-  assert.match(url, /\?v=2&task=cardioid&controller=qpso-mpc&plant=lab&seed=3.*&compare=mpc$/);
+  assert.match(url, /\?v=3&task=cardioid&controller=qpso-mpc&plant=lab&seed=3.*&compare=mpc$/);
   await first.close();
 
   const second = await open(url.slice(url.indexOf("?")));

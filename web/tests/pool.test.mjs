@@ -17,7 +17,7 @@ const open = (query, cores) => openPage(env.browser, env.server.url + query, {
 });
 
 const CONTROLLERS = ["qpso-mpc", "pso-mpc", "mpc", "qpso-nmpc"];
-const QUERY = `?v=2&task=circle&controller=qpso-mpc&plant=ideal&seed=0&compare=${CONTROLLERS.slice(1).join(",")}`;
+const QUERY = `?v=3&task=circle&controller=qpso-mpc&plant=ideal&seed=0&compare=${CONTROLLERS.slice(1).join(",")}`;
 const runs = (page) => page.evaluate(() => window.cdcr.runs.map((r) => ({ controller: r.controller, digest: r.digest, steps: r.columns.time.length })));
 const workers = (page) => page.evaluate(() => window.cdcrBoot.pool.size);
 
@@ -31,6 +31,24 @@ test("four controllers on four workers, on two, and on one give the native diges
     assert.deepEqual(errors, []);
     await close();
   }
+});
+
+test("on two workers, a re-run places the runs by their last solver times: QPSO-NMPC alone", async () => {
+  const { page, errors, close } = await open(QUERY, 2);
+  const done = () => page.waitForFunction(() => document.body.dataset.state === "done", null, { timeout: 120_000 });
+  await done();
+  const placement = () => page.evaluate(() => window.cdcrBoot.pool.placement);
+  // Before any result: in turn.
+  assert.deepEqual(await placement(), [0, 1, 0, 1]);
+  const first = await runs(page);
+  await page.click("#run");
+  await done();
+  const again = await placement();
+  const nmpc = again[CONTROLLERS.indexOf("qpso-nmpc")];
+  assert.deepEqual(again.filter((w) => w === nmpc).length, 1, `QPSO-NMPC shares its worker: ${again}`);
+  assert.deepEqual(await runs(page), first, "the same runs, bit for bit");
+  assert.deepEqual(errors, []);
+  await close();
 });
 
 test("on two workers, Step during a run and Pause answer with every run, once each", async () => {

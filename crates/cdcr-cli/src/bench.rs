@@ -42,6 +42,7 @@ fn browser_set(repeat: u32) -> Result<String, Failure> {
         ("circle", "qpso-mpc"),
         ("circle", "pso-mpc"),
         ("circle", "mpc"),
+        ("circle", "qpso-nmpc"),
         ("spiral", "qpso-mpc"),
     ] {
         let mut times = Vec::new();

@@ -222,7 +222,7 @@ fn share_then_replay_gives_the_same_metrics_as_run() {
     assert!(query.status.success(), "{}", stderr(&query));
     let query = stdout(&query).trim().to_owned();
     assert!(
-        query.starts_with("v=2&task=spiral&controller=qpso-mpc&plant=lab&seed=11"),
+        query.starts_with("v=3&task=spiral&controller=qpso-mpc&plant=lab&seed=11"),
         "{query}"
     );
     let url = format!("https://cdcr.example/?{query}");
@@ -249,12 +249,37 @@ fn a_link_from_before_the_preset_change_replays_as_it_did() {
     assert_eq!(replayed["digest"], "07d384d2dfda80b2", "{replayed}");
     assert_eq!(replayed["mean_error_cm"], 22.575724097061084, "{replayed}");
     // The same query under today's version means today's lab rig: a different run, far better.
-    let today = json(&cdcr(&["replay", &old.replace("v=1", "v=2")]));
+    let today = json(&cdcr(&["replay", &old.replace("v=1", "v=3")]));
     assert_ne!(today["digest"], replayed["digest"]);
     assert!(
         today["mean_error_cm"].as_f64().expect("error") < 3.07,
         "{today}"
     );
+}
+
+/// A `v=2` link (December 2026, before the solvers' defaults changed) replays with the exact QP
+/// by interior point and the swarms' single stream: the digests `tests/golden/digests-v2.txt`
+/// of the core records for the same runs.
+#[test]
+fn a_version_2_link_replays_with_the_solvers_it_was_made_with() {
+    let golden = include_str!("../../cdcr-core/tests/golden/digests-v2.txt");
+    for (controller, digest) in golden
+        .lines()
+        .filter(|l| l.starts_with("spiral "))
+        .map(|l| {
+            let mut parts = l.split_whitespace().skip(1);
+            (
+                parts.next().expect("controller"),
+                parts.next().expect("digest"),
+            )
+        })
+    {
+        let link = format!(
+            "https://cdcr.example/?v=2&task=spiral&controller={controller}&plant=lab&seed=7"
+        );
+        let replayed = json(&cdcr(&["replay", &link]));
+        assert_eq!(replayed["digest"], digest, "{controller}: {replayed}");
+    }
 }
 
 #[test]

@@ -17,7 +17,8 @@ use crate::kinematics::RobotGeometry;
 use crate::model::{Horizon, STATE_DIM};
 use crate::nmpc::{NmpcConfig, NonlinearController};
 use crate::plant::{Plant, PlantConfig, ServoConfig, SimulatedPlant};
-use crate::solver::{PsoSettings, QpSettings, QpsoSettings, SolverConfig, SwarmObserver};
+use crate::solver::rng::SwarmGenerator;
+use crate::solver::{PsoSettings, QpMethod, QpSettings, QpsoSettings, SolverConfig, SwarmObserver};
 use crate::trajectory::{ReferenceTrajectory, Task};
 
 /// The version of the JSON form written by this code. Readers accept it and version 1, which
@@ -30,7 +31,14 @@ use crate::trajectory::{ReferenceTrajectory, Task};
 /// `controller.horizon.reading`, `controller.bounds.cable_speed_max`,
 /// `plant.servo.output_speed`, `controller.solver.fallback`). A version-1 file or link means
 /// what it meant when it was written: the upgrade writes out the old defaults it relied on.
-pub const CONFIG_VERSION: u32 = 2;
+///
+/// Version 3 (December 2026) changes two defaults of the solvers, for speed: the exact QP's
+/// `method` is `auto` (the dense active-set method for small problems, Clarabel for large ones;
+/// the same optimum to 1e-9, other last bits), and the swarms' `generator` is `lanes` (four
+/// xoshiro256++ streams side by side, QPSO's jumps from an `f32` logarithm; other random
+/// numbers). A version-2 form is upgraded with `method: "interior_point"` and
+/// `generator: "stream"` written out, so it replays bit for bit.
+pub const CONFIG_VERSION: u32 = 3;
 
 /// Largest seed accepted: `2⁵³ − 1`, so a seed survives a round trip through JavaScript.
 pub const MAX_SEED: u64 = (1 << 53) - 1;
@@ -289,7 +297,11 @@ impl ExperimentConfig {
         };
         match version {
             Some(CONFIG_VERSION) => {}
-            Some(1) => upgrade_v1(&mut value),
+            Some(1) => {
+                upgrade_v1(&mut value);
+                upgrade_v2(&mut value);
+            }
+            Some(2) => upgrade_v2(&mut value),
             found => {
                 return Err(ConfigError::Version {
                     found,
@@ -424,7 +436,7 @@ impl ExperimentConfig {
 fn upgrade_v1(value: &mut serde_json::Value) {
     use serde_json::{Value, json};
     let Value::Object(root) = value else { return };
-    root.insert("version".into(), json!(CONFIG_VERSION));
+    root.insert("version".into(), json!(2));
     if let Some(Value::Object(plant)) = root.get_mut("plant") {
         let servo = plant
             .entry("servo")
@@ -448,6 +460,56 @@ fn upgrade_v1(value: &mut serde_json::Value) {
                 .or_insert(json!(old.control_max));
             bounds.entry("cable_speed_max").or_insert(Value::Null);
         }
+    }
+}
+
+/// Rewrites a version-2 configuration's JSON as version 3 with the same meaning: an exact QP
+/// without a `method` gets `interior_point`, a swarm without a `generator` gets `stream` (the
+/// linear controller's `solver`, the nonlinear one's `qpso`). Anything malformed is left for the
+/// reader to reject.
+fn upgrade_v2(value: &mut serde_json::Value) {
+    use serde_json::{Value, json};
+    let Value::Object(root) = value else { return };
+    root.insert("version".into(), json!(3));
+    let Some(Value::Object(controller)) = root.get_mut("controller") else {
+        return;
+    };
+    let kind = controller
+        .get("kind")
+        .and_then(Value::as_str)
+        .map(str::to_owned);
+    let (solver, key, old) = match kind.as_deref() {
+        Some("linear") => match controller.get_mut("solver") {
+            Some(Value::Object(solver)) => {
+                let key = if solver.get("kind").and_then(Value::as_str) == Some("qp") {
+                    ("method", QpMethod::InteriorPoint.name())
+                } else {
+                    ("generator", SwarmGenerator::Stream.name())
+                };
+                (solver, key.0, key.1)
+            }
+            _ => return,
+        },
+        Some("nonlinear") => match controller.entry("qpso").or_insert_with(|| json!({})) {
+            Value::Object(qpso) => (qpso, "generator", SwarmGenerator::Stream.name()),
+            _ => return,
+        },
+        _ => return,
+    };
+    solver.entry(key).or_insert(json!(old));
+}
+
+/// The solver settings a version-1 or version-2 form left to defaults that version 3 changed,
+/// set to their old values: the exact QP by interior point, the swarms' single stream (what an
+/// old link's base is built with).
+pub(crate) fn keep_version_2_solvers(controller: &mut ControllerSpec) {
+    match controller {
+        ControllerSpec::Linear(c) => match &mut c.solver {
+            SolverConfig::Qp(s) => s.method = QpMethod::InteriorPoint,
+            SolverConfig::Pso(s) => s.swarm.generator = SwarmGenerator::Stream,
+            SolverConfig::Qpso(s) => s.swarm.generator = SwarmGenerator::Stream,
+        },
+        ControllerSpec::Nonlinear(c) => c.qpso.swarm.generator = SwarmGenerator::Stream,
     }
 }
 

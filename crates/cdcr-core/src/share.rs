@@ -5,14 +5,16 @@
 //! the values that differ from that base, as dotted paths into the configuration's JSON form:
 //!
 //! ```text
-//! v=2&task=circle&controller=qpso-mpc&plant=lab&seed=3&controller.solver.particles=80
+//! v=3&task=circle&controller=qpso-mpc&plant=lab&seed=3&controller.solver.particles=80
 //! ```
 //!
 //! `v` names the version of the defaults the base is built from, so a link keeps its meaning
 //! when the defaults change. `v=1` links (made until December 2026) are read against the first
 //! defaults: the `lab` servo at 200 rpm *motor* speed (3.49 cm/s of cable) and the control box
-//! `|θ̇| ≤ 2, |α̇| ≤ 4` without a cable-speed bound; `v=2` against the current ones. Links are
-//! always written as `v=2`.
+//! `|θ̇| ≤ 2, |α̇| ≤ 4` without a cable-speed bound; `v=2` links (made in December 2026) against
+//! the second, which differ from today's in two solver defaults: the exact QP by interior point
+//! and the swarms' single random stream (`method: interior_point`, `generator: stream`); `v=3`
+//! against the current ones. Links are always written as `v=3`.
 //!
 //! Arrays are written `1,1,1,10,10`, arrays of arrays `0,0,30;10,0,25;` (a `;` after each inner
 //! array). Decoding rebuilds the base, applies the values, and then reads the result exactly as a
@@ -48,8 +50,8 @@ pub enum ShareError {
     Bad(String),
     /// The version is missing or not one this build reads.
     #[error(
-        "unsupported shared-experiment version {}: this build reads v=1 (the first \
-         defaults, until December 2026) and v={expected}",
+        "unsupported shared-experiment version {}: this build reads v=1 and v=2 (the first \
+         and second defaults, until December 2026) and v={expected}",
         found.as_deref().map_or_else(|| "(none given)".to_owned(), |v| format!("'{v}'"))
     )]
     Version {
@@ -95,7 +97,7 @@ pub fn plant_preset(plant: &PlantConfig) -> Option<&'static str> {
 }
 
 /// The versions of the defaults a link may name.
-pub const LINK_VERSIONS: [u32; 2] = [1, CONFIG_VERSION];
+pub const LINK_VERSIONS: [u32; 3] = [1, 2, CONFIG_VERSION];
 
 /// The base a query's pairs are relative to, built from version `version` of the defaults.
 fn base(
@@ -122,6 +124,9 @@ fn base(
             ControllerSpec::Linear(c) => c.bounds = Bounds::box_v1(),
             ControllerSpec::Nonlinear(c) => c.bounds = Bounds::box_v1(),
         }
+    }
+    if version < 3 {
+        crate::experiment::keep_version_2_solvers(&mut controller);
     }
     Ok(ExperimentConfig::paper(task, controller, plant, seed))
 }
@@ -561,7 +566,7 @@ mod tests {
         let good = to_query(&every_builtin()[0]);
         let cases = [
             ("", "version"),
-            ("v=3&task=circle", "version"),
+            ("v=4&task=circle", "version"),
             (&good.replace("task=setpoint", "task=moonwalk"), "moonwalk"),
             (
                 &format!("{good}&controller.solver.particles=1000000"),

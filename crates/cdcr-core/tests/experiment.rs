@@ -10,6 +10,8 @@ wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
 use cdcr_core::cost::Bounds;
 use cdcr_core::experiment::{self, ConfigError, ControllerSpec, ExperimentConfig, no_clock};
 use cdcr_core::plant::PlantConfig;
+use cdcr_core::solver::rng::SwarmGenerator;
+use cdcr_core::solver::{QpMethod, QpSettings, SolverConfig};
 use cdcr_core::trajectory::Task;
 
 fn config(task: Task, controller: &str, plant: PlantConfig, seed: u64) -> ExperimentConfig {
@@ -116,6 +118,41 @@ fn same_seed_same_log_other_seed_other_log() {
 }
 
 #[test]
+fn a_version_2_file_reads_with_the_solvers_it_was_run_with() {
+    // Version 2 left `method` and `generator` to defaults that version 3 changed: the upgrade
+    // writes out the old ones, so the file replays as it did.
+    for name in ControllerSpec::NAMES {
+        let current = config(Task::Circle, name, PlantConfig::lab(), 5);
+        let mut v2: serde_json::Value = serde_json::from_str(&current.to_json()).unwrap();
+        v2["version"] = 2.into();
+        let settings = if v2["controller"].get("solver").is_some() {
+            "solver"
+        } else {
+            "qpso"
+        };
+        let solver = v2["controller"][settings].as_object_mut().unwrap();
+        solver.remove("method");
+        solver.remove("generator");
+        let read = ExperimentConfig::from_json(&v2.to_string()).expect("a version-2 file");
+        assert_eq!(read.version, experiment::CONFIG_VERSION);
+        match &read.controller {
+            ControllerSpec::Linear(c) => match &c.solver {
+                SolverConfig::Qp(s) => assert_eq!(s.method, QpMethod::InteriorPoint, "{name}"),
+                SolverConfig::Pso(s) => assert_eq!(s.swarm.generator, SwarmGenerator::Stream),
+                SolverConfig::Qpso(s) => assert_eq!(s.swarm.generator, SwarmGenerator::Stream),
+            },
+            ControllerSpec::Nonlinear(c) => {
+                assert_eq!(c.qpso.swarm.generator, SwarmGenerator::Stream);
+            }
+            _ => unreachable!("the four named controllers"),
+        }
+        // What version 3 writes for itself stays version 3's.
+        let again = ExperimentConfig::from_json(&current.to_json()).unwrap();
+        assert_eq!(again, current, "{name}");
+    }
+}
+
+#[test]
 fn json_round_trips_and_rejects_what_it_cannot_read() {
     for name in ControllerSpec::NAMES {
         let original = config(Task::Spiral, name, PlantConfig::lab(), 42);
@@ -131,8 +168,8 @@ fn json_round_trips_and_rejects_what_it_cannot_read() {
         Err(ConfigError::Malformed(_))
     ));
     assert!(matches!(
-        ExperimentConfig::from_json(&text.replacen("\"version\": 2", "\"version\": 3", 1)),
-        Err(ConfigError::Version { found: Some(3), .. })
+        ExperimentConfig::from_json(&text.replacen("\"version\": 3", "\"version\": 4", 1)),
+        Err(ConfigError::Version { found: Some(4), .. })
     ));
     let unknown = text.replacen("\"seed\": 0", "\"seed\": 0, \"colour\": \"red\"", 1);
     assert!(matches!(
@@ -217,6 +254,11 @@ fn the_exact_mpc_with_near_hard_bounds_completes_and_counts_its_fallbacks() {
     let lab_v1 = PlantConfig::preset_of("lab", 1).expect("version 1");
     let mut c = config(Task::Cardioid, "mpc", lab_v1, 0);
     if let ControllerSpec::Linear(linear) = &mut c.controller {
+        // Clarabel alone (the active-set method of `auto` solves these steps).
+        linear.solver = SolverConfig::Qp(QpSettings {
+            method: QpMethod::InteriorPoint,
+            ..QpSettings::default()
+        });
         linear.bounds = Bounds::box_v1();
         linear.weights.slack = 1e9;
         linear.bounds.state_max[3] = Some(5.0 * core::f64::consts::PI / 6.0 - 0.1);

@@ -333,7 +333,12 @@ fn both_methods_reach_the_same_optimum_at_every_step_of_every_run() {
         for task in Task::BUILT_IN {
             for plant in PlantConfig::PRESETS {
                 let name = format!("{} {plant} {}", task.name(), reading.name());
-                let qps = problems(&mpc(task.clone(), plant, reading, QpSettings::default()));
+                let qps = problems(&mpc(
+                    task.clone(),
+                    plant,
+                    reading,
+                    method(QpMethod::InteriorPoint),
+                ));
                 // One active-set solver through the run: warm started as in a run.
                 let mut active = QpSolver::new(method(QpMethod::ActiveSet));
                 for (k, p) in qps.iter().enumerate() {
@@ -427,7 +432,12 @@ fn auto_and_active_set_runs_complete_and_track_as_the_interior_point_runs_do() {
     for reading in [ControlReading::Moves, ControlReading::Paper] {
         for task in Task::BUILT_IN {
             let ip = experiment::run(
-                &mpc(task.clone(), "lab", reading, QpSettings::default()),
+                &mpc(
+                    task.clone(),
+                    "lab",
+                    reading,
+                    method(QpMethod::InteriorPoint),
+                ),
                 &mut no_clock,
             )
             .expect("run")
@@ -466,7 +476,7 @@ fn a_failed_active_set_solve_is_clarabels_step() {
         Task::Setpoint,
         "lab",
         ControlReading::Paper,
-        QpSettings::default(),
+        method(QpMethod::InteriorPoint),
     );
     let qps = problems(&config);
     let mut active = QpSolver::new(starved);
@@ -480,7 +490,7 @@ fn a_failed_active_set_solve_is_clarabels_step() {
                 active.stats().last_failure,
                 Some(ActiveSetFailure::IterationLimit { iterations: 1 })
             ));
-            let ip = QpSolver::new(QpSettings::default())
+            let ip = QpSolver::new(method(QpMethod::InteriorPoint))
                 .solve(p, None)
                 .expect("solve");
             assert_eq!(s, ip, "Clarabel's solution, bit for bit");
@@ -524,7 +534,7 @@ fn near_hard_bounds_that_stop_clarabel_are_solved_by_the_active_set_method() {
         }
         experiment::run(&c, &mut no_clock).expect("run").1
     };
-    let ip = near_hard(QpSettings::default());
+    let ip = near_hard(method(QpMethod::InteriorPoint));
     let active = near_hard(method(QpMethod::ActiveSet));
     eprintln!(
         "ρ = 1e9: fallbacks {} (interior point) vs {} (active set); mean error {:.4} vs {:.4} cm",

@@ -14,9 +14,9 @@ use cdcr_core::controller::{Controller, ControllerConfig};
 use cdcr_core::cost::{LinearRows, QpProblem};
 use cdcr_core::kinematics::RobotGeometry;
 use cdcr_core::plant::{IdealPlant, Plant};
-use cdcr_core::solver::rng::SwarmRng;
+use cdcr_core::solver::rng::{SwarmGenerator, SwarmRng};
 use cdcr_core::solver::{
-    PsoSettings, PsoSolver, QpSettings, QpSolver, QpsoSettings, QpsoSolver, Solver,
+    PsoSettings, PsoSolver, QpSettings, QpSolver, QpsoSettings, QpsoSolver, Solver, SwarmSettings,
 };
 use cdcr_core::trajectory::{ReferenceTrajectory, Task};
 
@@ -170,4 +170,120 @@ fn swarms_match_the_exact_solver_on_the_mpc_problems_of_a_circle_run() {
     // contraction finds it within 50 generations, PSO's constriction only roughly.
     assert!(q <= 1e-6, "QPSO median {q:e}");
     assert!(p <= 1e-4, "PSO median {p:e}");
+}
+
+/// The problems of the tests above: `count` random QPs in `dim` variables, or (`dim = 0`) the
+/// MPC problems of the circle run, each with its exact optimum.
+fn problems_with_optima(dim: usize, count: usize, seed: u64) -> Vec<(QpProblem, f64)> {
+    let mut exact = QpSolver::new(QpSettings {
+        tolerance: 1e-10,
+        ..QpSettings::default()
+    });
+    let mut out = Vec::new();
+    if dim > 0 {
+        let mut rng = SwarmRng::from_seed(seed);
+        for _ in 0..count {
+            let problem = random_qp(&mut rng, dim);
+            let best = exact.solve(&problem, None).expect("exact").cost;
+            out.push((problem, best));
+        }
+        return out;
+    }
+    let geometry = RobotGeometry::default();
+    let task = Task::Circle;
+    let reference = ReferenceTrajectory::sample(
+        &task,
+        &geometry,
+        task.paper_period(),
+        task.natural_duration(),
+    )
+    .expect("task");
+    let mut controller = Controller::new(ControllerConfig::mpc(), geometry, reference.period, 0)
+        .expect("controller");
+    let mut plant = IdealPlant::new(geometry);
+    for k in 0..reference.steps() {
+        let window = reference.window(k);
+        let problem = controller
+            .problem(&plant.measurement(), &window)
+            .expect("problem")
+            .clone();
+        let best = exact.solve(&problem, None).expect("exact").cost;
+        out.push((problem, best));
+        let step = controller
+            .step(&plant.measurement(), &window)
+            .expect("step");
+        plant.advance(step.control, reference.period);
+    }
+    out
+}
+
+/// The random numbers of configuration version 3 (`lanes`: four streams, QPSO's jumps from an
+/// `f32` logarithm) against those of version 2 (`stream`), on the same problems, pooled over 8
+/// seeds of each swarm so that the comparison is not one draw's luck: the relative gap's median
+/// and p99 per generator (reported; BENCHMARKS.md's table), each within a factor of the other's
+/// (sampling noise of a few hundred problems is that large at the tails).
+#[cfg(not(target_family = "wasm"))]
+#[test]
+fn the_lane_generator_reaches_the_quality_of_the_single_stream() {
+    const SEEDS: u64 = 8;
+    let sets = [
+        ("n=2", problems_with_optima(2, 300, 11)),
+        ("n=4", problems_with_optima(4, 100, 23)),
+        ("n=6", problems_with_optima(6, 100, 23)),
+        ("circle MPC steps", problems_with_optima(0, 0, 0)),
+    ];
+    for (label, problems) in &sets {
+        for swarm_name in ["PSO ", "QPSO"] {
+            let mut quantiles = Vec::new();
+            for generator in [SwarmGenerator::Stream, SwarmGenerator::Lanes] {
+                let swarm = SwarmSettings {
+                    generator,
+                    ..SwarmSettings::default()
+                };
+                let mut gaps = Vec::new();
+                for seed in 0..SEEDS {
+                    let mut solver: Box<dyn Solver> = if swarm_name == "PSO " {
+                        Box::new(PsoSolver::new(
+                            PsoSettings {
+                                swarm,
+                                ..PsoSettings::default()
+                            },
+                            100 + seed,
+                        ))
+                    } else {
+                        Box::new(QpsoSolver::new(
+                            QpsoSettings {
+                                swarm,
+                                ..QpsoSettings::default()
+                            },
+                            200 + seed,
+                        ))
+                    };
+                    for (problem, best) in problems {
+                        let cost = solver.solve(problem, None).expect("swarm").cost;
+                        gaps.push((cost - best) / best.abs().max(1e-9));
+                    }
+                }
+                gaps.sort_by(f64::total_cmp);
+                let (median, p99) = (quantile(&gaps, 0.5), quantile(&gaps, 0.99));
+                eprintln!(
+                    "{swarm_name} {label:>16} {:>6}: median {median:.2e} p99 {p99:.2e} (n = {})",
+                    generator.name(),
+                    gaps.len()
+                );
+                quantiles.push((median, p99));
+            }
+            let ((m_stream, p_stream), (m_lanes, p_lanes)) = (quantiles[0], quantiles[1]);
+            // Gaps at the exact solver's tolerance are noise, not quality.
+            let floor = 1e-12;
+            assert!(
+                m_lanes <= 2.0 * m_stream.max(floor),
+                "{swarm_name} {label}: median {m_lanes:e} vs {m_stream:e}"
+            );
+            assert!(
+                p_lanes <= 2.0 * p_stream.max(floor),
+                "{swarm_name} {label}: p99 {p_lanes:e} vs {p_stream:e}"
+            );
+        }
+    }
 }

@@ -61,7 +61,7 @@ fn urls_round_trip_and_replay_the_same_run() {
         .expect("known names");
     let query = config_to_query(&json).map_err(|_| ()).expect("encodes");
     assert!(
-        query.starts_with("v=2&task=spiral&controller=mpc&plant=lab&seed=7"),
+        query.starts_with("v=3&task=spiral&controller=mpc&plant=lab&seed=7"),
         "{query}"
     );
     assert_eq!(

@@ -392,7 +392,7 @@ impl PlantConfig {
     /// A preset as version `generation` of the configuration defined it
     /// ([`CONFIG_VERSION`](crate::experiment::CONFIG_VERSION) is the current one):
     /// generation 1, until December 2026, read the lab servo's 200 rpm as the motor's
-    /// (3.49 cm/s of cable); generation 2 reads it as the output's (20.9 cm/s). `None` for an
+    /// (3.49 cm/s of cable); generations 2 and 3 read it as the output's (20.9 cm/s). `None` for an
     /// unknown name or generation.
     #[must_use]
     pub fn preset_of(name: &str, generation: u32) -> Option<Self> {
@@ -408,7 +408,8 @@ impl PlantConfig {
                     preset.servo = ServoConfig::lab_v1();
                 }
             }
-            crate::experiment::CONFIG_VERSION => {}
+            // Version 3 changed solver defaults only: the plant presets are generation 2's.
+            2 | crate::experiment::CONFIG_VERSION => {}
             _ => return None,
         }
         Some(preset)
@@ -511,7 +512,8 @@ mod tests {
             Some(PlantConfig::ideal())
         );
         assert_eq!(PlantConfig::preset_of("lab", 2), Some(PlantConfig::lab()));
-        assert_eq!(PlantConfig::preset_of("lab", 3), None);
+        assert_eq!(PlantConfig::preset_of("lab", 3), Some(PlantConfig::lab()));
+        assert_eq!(PlantConfig::preset_of("lab", 4), None);
     }
 
     #[test]

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use crate::cost::check_range;
 use crate::error::CoreError;
 
-use super::rng::SwarmRng;
+use super::rng::{SwarmDraws, SwarmRng};
 use super::swarm::{Particles, Swarm, SwarmObjective, SwarmRule, SwarmSettings, clamp};
 
 /// Settings of [`PsoSolver`].
@@ -60,8 +60,8 @@ pub type PsoSolver = Swarm<PsoRule>;
 #[derive(Clone, Debug, Default)]
 pub struct PsoRule {
     velocity: Vec<f64>,
-    /// One generation's `(r₁, r₂)`, coordinate by coordinate.
-    draws: Vec<(f64, f64)>,
+    /// One generation's raw 64-bit draws, coordinate by coordinate.
+    raw: Vec<u64>,
 }
 
 impl SwarmRule for PsoRule {
@@ -75,7 +75,7 @@ impl SwarmRule for PsoRule {
         _settings: &PsoSettings,
         objective: &O,
         particles: &Particles,
-        rng: &mut SwarmRng,
+        rng: &mut SwarmDraws,
     ) {
         let (n, count) = (objective.dim(), particles.count);
         self.velocity.clear();
@@ -96,7 +96,7 @@ impl SwarmRule for PsoRule {
         _t: usize,
         objective: &O,
         p: &mut Particles,
-        rng: &mut SwarmRng,
+        rng: &mut SwarmDraws,
     ) {
         let PsoSettings {
             inertia,
@@ -106,10 +106,10 @@ impl SwarmRule for PsoRule {
         } = *settings;
         let (n, count) = (objective.dim(), p.count);
         // The generation's (r₁, r₂), coordinate by coordinate, particle by particle.
-        self.draws.resize(n * count, (0.0, 0.0));
-        for draw in &mut self.draws {
-            *draw = rng.unit_pair();
-        }
+        // The generation's raw draws, coordinate by coordinate, particle by particle (a loop of
+        // their own, which vectorises); each gives that particle-dimension's (r₁, r₂).
+        self.raw.resize(n * count, 0);
+        rng.fill(&mut self.raw);
         for d in 0..n {
             let (lo, hi) = (objective.lower()[d], objective.upper()[d]);
             let width = hi - lo;
@@ -118,8 +118,9 @@ impl SwarmRule for PsoRule {
             let moving = p.position[range.clone()]
                 .iter_mut()
                 .zip(&mut self.velocity[range.clone()]);
-            let pulls = p.best[range.clone()].iter().zip(&self.draws[range]);
-            for ((x, v), (&own, &(r1, r2))) in moving.zip(pulls) {
+            let pulls = p.best[range.clone()].iter().zip(&self.raw[range]);
+            for ((x, v), (&own, &raw)) in moving.zip(pulls) {
+                let (r1, r2) = SwarmRng::unit_pair_from(raw);
                 let velocity =
                     inertia * *v + cognitive * r1 * (own - *x) + social * r2 * (global - *x);
                 let velocity = clamp(velocity, -width, width);

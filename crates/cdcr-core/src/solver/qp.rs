@@ -32,14 +32,15 @@ use super::{Solution, Solver};
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum QpMethod {
-    /// Clarabel's interior-point method for every step. The default.
-    #[default]
+    /// Clarabel's interior-point method for every step (what configuration versions 1 and 2
+    /// used, and an upgraded configuration names).
     InteriorPoint,
     /// The dense dual active-set method ([`super::active_set`]) for every step, Clarabel for a
     /// step it fails.
     ActiveSet,
     /// The active-set method for problems of at most [`AUTO_ACTIVE_SET_MAX_DIM`] increments
-    /// (`2·Md` in moves), Clarabel for larger ones.
+    /// (`2·Md` in moves), Clarabel for larger ones. The default from configuration version 3.
+    #[default]
     Auto,
 }
 
@@ -112,7 +113,7 @@ pub struct QpSettings {
     pub iterative_refinement: bool,
     /// What a failed solve returns (the run never aborts on one).
     pub fallback: QpFallback,
-    /// Which method solves the QP: `interior_point` (the default), `active_set` or `auto`.
+    /// Which method solves the QP: `auto` (the default), `interior_point` or `active_set`.
     pub method: QpMethod,
     /// Most iterations (constraints added or dropped) of the active-set method before it hands
     /// the step to Clarabel.
@@ -126,7 +127,7 @@ impl Default for QpSettings {
             max_iterations: 100,
             iterative_refinement: false,
             fallback: QpFallback::BestPoint,
-            method: QpMethod::InteriorPoint,
+            method: QpMethod::Auto,
             active_set_iterations: DEFAULT_ITERATIONS,
         }
     }
@@ -619,10 +620,12 @@ mod tests {
         problem
     }
 
+    /// Clarabel alone, with `max_iterations` and `fallback`.
     fn settings(max_iterations: u32, fallback: QpFallback) -> QpSettings {
         QpSettings {
             max_iterations,
             fallback,
+            method: QpMethod::InteriorPoint,
             ..QpSettings::default()
         }
     }
@@ -706,7 +709,7 @@ mod tests {
         let mut exact = QpSolver::new(with_method(QpMethod::ActiveSet, 1));
         let s = exact.solve(&p, None).unwrap();
         assert!(!s.fallback, "Clarabel solved it");
-        let ip = QpSolver::new(QpSettings::default())
+        let ip = QpSolver::new(with_method(QpMethod::InteriorPoint, 1))
             .solve(&p, None)
             .unwrap();
         assert_eq!(s, ip, "the step is Clarabel's, bit for bit");
@@ -746,9 +749,10 @@ mod tests {
     }
 
     #[test]
-    fn the_method_is_read_from_the_configuration_and_absent_means_interior_point() {
+    fn the_method_is_read_from_the_configuration_and_absent_means_auto() {
+        // Configuration version 3's default; an upgraded version-2 form names interior_point.
         let old: QpSettings = serde_json::from_str(r#"{"fallback": "hold"}"#).unwrap();
-        assert_eq!(old.method, QpMethod::InteriorPoint);
+        assert_eq!(old.method, QpMethod::Auto);
         assert_eq!(old.active_set_iterations, DEFAULT_ITERATIONS);
         for method in [QpMethod::InteriorPoint, QpMethod::ActiveSet, QpMethod::Auto] {
             let text = format!(r#"{{"method": "{}"}}"#, method.name());
@@ -761,7 +765,15 @@ mod tests {
         assert!(serde_json::from_str::<QpSettings>(r#"{"method": "simplex"}"#).is_err());
         assert!(serde_json::from_str::<QpSettings>(r#"{"methods": "auto"}"#).is_err());
         assert!(with_method(QpMethod::ActiveSet, 0).validate().is_err());
-        assert_eq!(QpSettings::default().describe(), "interior point");
+        assert_eq!(
+            with_method(QpMethod::InteriorPoint, 100).describe(),
+            "interior point"
+        );
+        assert!(
+            QpSettings::default()
+                .describe()
+                .starts_with("auto: active set")
+        );
         assert_eq!(
             with_method(QpMethod::ActiveSet, 100).describe(),
             "active set (≤ 100 iterations), then interior point"

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::cost::Range;
 use crate::error::CoreError;
 
-use super::rng::{NaturalLog, SwarmRng};
+use super::rng::{SwarmDraws, SwarmGenerator, qpso_draws, qpso_draws_v2};
 use super::swarm::{Particles, Swarm, SwarmObjective, SwarmRule, SwarmSettings, clamp, mean_of};
 
 /// Settings of [`QpsoSolver`].
@@ -76,9 +76,10 @@ pub type QpsoSolver = Swarm<QpsoRule>;
 pub struct QpsoRule {
     /// One generation's raw 64-bit draws.
     raw: Vec<u64>,
-    /// One generation's `(σ, ±ln(1/u))`, particle by particle.
-    draws: Vec<(f64, f64)>,
-    log: NaturalLog,
+    /// One generation's `σ`, coordinate by coordinate, particle by particle.
+    sigma: Vec<f64>,
+    /// One generation's `±ln(1/u)`, likewise.
+    jump: Vec<f64>,
 }
 
 impl SwarmRule for QpsoRule {
@@ -96,25 +97,21 @@ impl SwarmRule for QpsoRule {
         t: usize,
         objective: &O,
         p: &mut Particles,
-        rng: &mut SwarmRng,
+        rng: &mut SwarmDraws,
     ) {
         let (n, count) = (objective.dim(), p.count);
         #[allow(clippy::cast_precision_loss)]
         let inv_count = 1.0 / count as f64;
         let eta = settings.eta(t, settings.swarm.iterations);
-        // The generation's (σ, ±ln(1/u)), coordinate by coordinate, particle by particle; the
-        // sign of eq 28 is chosen without a branch on the coin.
-        // Raw draws first, then their transformation, so the generator's serial chain and the
-        // independent logarithms each run in a loop of their own.
+        // The generation's σ and ±ln(1/u), coordinate by coordinate, particle by particle:
+        // raw draws first, then their transformation, each a loop that vectorises.
         self.raw.resize(n * count, 0);
-        for raw in &mut self.raw {
-            *raw = rng.next_u64();
-        }
-        self.draws.resize(n * count, (0.0, 0.0));
-        for (draw, &raw) in self.draws.iter_mut().zip(&self.raw) {
-            let (sigma, u, plus) = SwarmRng::qpso_triple_from(raw);
-            let magnitude = -self.log.ln(u);
-            *draw = (sigma, if plus { magnitude } else { -magnitude });
+        rng.fill(&mut self.raw);
+        self.sigma.resize(n * count, 0.0);
+        self.jump.resize(n * count, 0.0);
+        match rng.generator() {
+            SwarmGenerator::Lanes => qpso_draws(&self.raw, &mut self.sigma, &mut self.jump),
+            SwarmGenerator::Stream => qpso_draws_v2(&self.raw, &mut self.sigma, &mut self.jump),
         }
         for d in 0..n {
             let range = d * count..(d + 1) * count;
@@ -123,12 +120,14 @@ impl SwarmRule for QpsoRule {
             let global = p.leader_coordinate(d);
             let (lo, hi) = (objective.lower()[d], objective.upper()[d]);
             let moving = p.position[range.clone()].iter_mut();
-            let pulls = p.best[range.clone()].iter().zip(&self.draws[range]);
-            for (x, (&own, &(sigma, signed_log))) in moving.zip(pulls) {
+            let draws = self.sigma[range.clone()]
+                .iter()
+                .zip(&self.jump[range.clone()]);
+            for ((x, &own), (&sigma, &jump)) in moving.zip(&p.best[range]).zip(draws) {
                 // Eq 27: the local attractor between personal and global best.
                 let attractor = sigma * own + (1.0 - sigma) * global;
                 // Eq 28.
-                let step = eta * (mean_best - *x).abs() * signed_log;
+                let step = eta * (mean_best - *x).abs() * jump;
                 *x = clamp(attractor + step, lo, hi);
             }
         }

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::cost::{LinearRows, QpProblem, Range, check_range};
 use crate::error::CoreError;
 
-use super::rng::SwarmRng;
+use super::rng::{SwarmDraws, SwarmGenerator};
 use super::{Solution, Solver};
 
 /// Most particles or iterations a swarm accepts (a guard against freezing a browser tab).
@@ -39,6 +39,9 @@ pub struct SwarmSettings {
     /// Weight `μ` of the squared violation of the hard rows (control bounds beyond the first
     /// step), per (rad/s)².
     pub penalty: f64,
+    /// The random numbers drawn: `lanes` (the default) or `stream` (configuration versions 1
+    /// and 2, which an upgraded configuration names).
+    pub generator: SwarmGenerator,
 }
 
 impl Default for SwarmSettings {
@@ -48,6 +51,7 @@ impl Default for SwarmSettings {
             iterations: 50,
             warm_start: false,
             penalty: 1e6,
+            generator: SwarmGenerator::Lanes,
         }
     }
 }
@@ -423,7 +427,7 @@ impl Particles {
         objective: &mut O,
         count: usize,
         warm_start: Option<&[f64]>,
-        rng: &mut SwarmRng,
+        rng: &mut SwarmDraws,
     ) {
         let n = objective.dim();
         self.count = count;
@@ -488,14 +492,31 @@ impl Particles {
 
     /// Makes the particle with the lowest personal-best cost the leader (the first on ties).
     /// The swarms call it once per generation (synchronous update, the textbook form of both).
+    ///
+    /// Without a branch per particle (which particle leads is a coin flip the processor cannot
+    /// predict): the least cost in four interleaved running minima, then the first particle
+    /// holding it. The same particle as a scan keeping the first strictly lower cost: a NaN
+    /// never becomes the leader, and a NaN first particle stays it.
     pub fn elect_leader(&mut self) {
-        let mut leader = 0;
-        for (i, &cost) in self.best_cost.iter().enumerate() {
-            if cost < self.best_cost[leader] {
-                leader = i;
+        let costs = &self.best_cost;
+        let Some(&first) = costs.first() else {
+            self.leader = 0;
+            return;
+        };
+        let lower = |m: f64, c: f64| if c < m { c } else { m };
+        let mut partial = [first; 4];
+        let chunks = costs.chunks_exact(4);
+        let tail = chunks.remainder();
+        for chunk in chunks {
+            for (m, &c) in partial.iter_mut().zip(chunk) {
+                *m = lower(*m, c);
             }
         }
-        self.leader = leader;
+        let mut least = lower(lower(partial[0], partial[1]), lower(partial[2], partial[3]));
+        for &c in tail {
+            least = lower(least, c);
+        }
+        self.leader = costs.iter().position(|&c| c == least).unwrap_or(0);
     }
 
     /// The global best after `iterations` generations of a `dim`-dimensional search.
@@ -654,7 +675,7 @@ pub trait SwarmRule: Default {
         settings: &Self::Settings,
         objective: &O,
         particles: &Particles,
-        rng: &mut SwarmRng,
+        rng: &mut SwarmDraws,
     ) {
         let _ = (settings, objective, particles, rng);
     }
@@ -667,7 +688,7 @@ pub trait SwarmRule: Default {
         t: usize,
         objective: &O,
         particles: &mut Particles,
-        rng: &mut SwarmRng,
+        rng: &mut SwarmDraws,
     );
 }
 
@@ -679,7 +700,7 @@ pub trait SwarmRule: Default {
 pub struct Swarm<R: SwarmRule> {
     settings: R::Settings,
     rule: R,
-    rng: SwarmRng,
+    rng: SwarmDraws,
     objective: Objective,
     particles: Particles,
 }
@@ -691,7 +712,7 @@ impl<R: SwarmRule> Swarm<R> {
         Self {
             settings,
             rule: R::default(),
-            rng: SwarmRng::from_seed(seed),
+            rng: SwarmDraws::new(R::budget(&settings).generator, seed),
             objective: Objective::default(),
             particles: Particles::default(),
         }
