@@ -2,7 +2,9 @@
 """Rewrites the tables of docs/reproduction.md that are condensed from the sweeps
 (docs/sweeps/*/runs.csv, written by scripts/sweeps.sh; mean ± sample standard deviation over
 each cell's seeds, from the runs' full-precision values): the swarm budget × Md grids, the
-sampling period and the estimator × optimiser table. Each table follows its bold heading (or,
+sampling period and the estimator × optimiser table; and the circle's and Table 2's tables, from
+`cdcr table --plant lab --seeds 10` (and with `--set controller.horizon.reading=paper`), run
+here with the release build (`cargo build --release --bin cdcr` first). Each table follows its bold heading (or,
 for the period and estimator tables, its section's command); only the table's rows are
 rewritten, the text around them is left for a person to read against the new numbers.
 
@@ -96,7 +98,37 @@ def estimator_table():
     return out
 
 
+def cdcr_table(*extra):
+    """The Table 2 rows `cdcr table` prints (the first table of its output)."""
+    import subprocess
+
+    cdcr = ROOT / "target" / "release" / "cdcr"
+    out = subprocess.run([str(cdcr), "table", "--plant", "lab", "--seeds", "10", *extra],
+                         check=True, capture_output=True, text=True).stdout.splitlines()
+    start = next(i for i, l in enumerate(out) if l.startswith("| controller | circle"))
+    end = start
+    while end < len(out) and out[end].startswith("|"):
+        end += 1
+    return out[start:end]
+
+
+def circle_table(table2):
+    """The circle's columns of Table 2, its responses without their (zero) spread."""
+    out = ["| controller | mean error, cm | response (5 %), s | response (2 cm), s |",
+           "|---|---|---|---|"]
+    for row in table2[2:]:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        five = cells[2].split(" ±")[0]
+        band = re.sub(r" ± [0-9.]+", "", cells[3])
+        out.append(f"| {cells[0]} | {cells[1]} | {five} | {band} |")
+    return out
+
+
 def tables():
+    moves = cdcr_table()
+    yield "## The circle, simulation 2", circle_table(moves)
+    yield "Our reading of `Md`", moves
+    yield "The paper's literal reading", cdcr_table("--set", "controller.horizon.reading=paper")
     ideal = summary("md-ideal")
     lab = summary("md-lab")
     yield "**Circle, `ideal`**", budget_table(ideal)

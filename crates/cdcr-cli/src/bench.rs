@@ -64,13 +64,20 @@ fn browser_set(repeat: u32) -> Result<String, Failure> {
         );
     }
     let mut runs = serde_json::Map::new();
-    for plant in ["ideal", "lab"] {
+    // Whole runs: wall time, so the exact MPC's 3 µs step is measured above the browser's 5 µs
+    // clock resolution too.
+    for (name, plant) in [
+        ("qpso-mpc", "ideal"),
+        ("qpso-mpc", "lab"),
+        ("pso-mpc", "ideal"),
+        ("mpc", "ideal"),
+        ("qpso-nmpc", "ideal"),
+    ] {
         let mut walls = Vec::new();
         for seed in 0..repeat {
             let config = ExperimentConfig::paper(
                 Task::Spiral,
-                ControllerSpec::from_name("qpso-mpc")
-                    .ok_or_else(|| Failure::runtime("controller"))?,
+                ControllerSpec::from_name(name).ok_or_else(|| Failure::runtime("controller"))?,
                 PlantConfig::preset(plant).ok_or_else(|| Failure::runtime("plant"))?,
                 u64::from(seed),
             );
@@ -81,7 +88,7 @@ fn browser_set(repeat: u32) -> Result<String, Failure> {
         }
         walls.sort_by(f64::total_cmp);
         runs.insert(
-            format!("spiral/qpso-mpc/{plant}"),
+            format!("spiral/{name}/{plant}"),
             serde_json::json!({ "median_ms": quantile(&walls, 0.5), "max_ms": walls[walls.len() - 1], "steps": 628 }),
         );
     }
