@@ -11,36 +11,11 @@ use std::hint::black_box;
 
 use cdcr_core::controller::{Controller, ControllerConfig};
 use cdcr_core::kinematics::RobotGeometry;
-use cdcr_core::plant::{IdealPlant, Plant};
-use cdcr_core::trajectory::{ReferenceTrajectory, Task};
+use cdcr_core::trajectory::Task;
 use criterion::{Criterion, criterion_group, criterion_main};
 
-/// Drives the ideal robot with the exact MPC for `steps` steps and returns the measured state
-/// and the last control there.
-fn situation(task: &Task, steps: usize) -> (ReferenceTrajectory, [f64; 5], [f64; 2]) {
-    let geometry = RobotGeometry::default();
-    let reference = ReferenceTrajectory::sample(
-        task,
-        &geometry,
-        task.paper_period(),
-        task.natural_duration(),
-    )
-    .expect("built-in task");
-    let mut controller =
-        Controller::new(ControllerConfig::mpc(), geometry, reference.period, 0).expect("mpc");
-    let mut plant = IdealPlant::new(geometry);
-    for k in 0..steps {
-        let step = controller
-            .step(&plant.measurement(), &reference.window(k))
-            .expect("step");
-        plant.advance(step.control, reference.period);
-    }
-    (
-        reference,
-        plant.measurement(),
-        controller.previous_control(),
-    )
-}
+mod common;
+use common::situation;
 
 fn bench(c: &mut Criterion) {
     let geometry = RobotGeometry::default();

@@ -9,15 +9,14 @@
 
 use std::hint::black_box;
 
-use argmin::core::{CostFunction, Error, Executor, State};
+use argmin::core::{CostFunction, Error, Executor};
 use argmin::solver::particleswarm::ParticleSwarm;
-use cdcr_core::controller::{Controller, ControllerConfig};
 use cdcr_core::cost::QpProblem;
-use cdcr_core::kinematics::RobotGeometry;
-use cdcr_core::plant::{IdealPlant, Plant};
 use cdcr_core::solver::{PsoSettings, PsoSolver, QpsoSettings, QpsoSolver, Solver};
-use cdcr_core::trajectory::{ReferenceTrajectory, Task};
+use cdcr_core::trajectory::Task;
 use criterion::{Criterion, criterion_group, criterion_main};
+
+mod common;
 
 /// The step's problem as argmin's cost function.
 struct Step(QpProblem);
@@ -31,34 +30,8 @@ impl CostFunction for Step {
     }
 }
 
-/// The QP of the circle's step 10, reached by the exact MPC on the ideal robot.
-fn problem() -> QpProblem {
-    let geometry = RobotGeometry::default();
-    let task = Task::Circle;
-    let reference = ReferenceTrajectory::sample(
-        &task,
-        &geometry,
-        task.paper_period(),
-        task.natural_duration(),
-    )
-    .expect("built-in task");
-    let mut controller =
-        Controller::new(ControllerConfig::mpc(), geometry, reference.period, 0).expect("mpc");
-    let mut plant = IdealPlant::new(geometry);
-    for k in 0..10 {
-        let step = controller
-            .step(&plant.measurement(), &reference.window(k))
-            .expect("step");
-        plant.advance(step.control, reference.period);
-    }
-    controller
-        .problem(&plant.measurement(), &reference.window(10))
-        .expect("problem")
-        .clone()
-}
-
 fn bench(c: &mut Criterion) {
-    let qp = problem();
+    let qp = common::problem(&Task::Circle, 10);
     let (particles, iterations) = (50, 50);
     let mut group = c.benchmark_group("peer_pso/circle_k10");
     group.bench_function("argmin_particle_swarm", |b| {

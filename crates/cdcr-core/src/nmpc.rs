@@ -566,6 +566,26 @@ impl RolloutObjective {
         }
     }
 
+    /// The first move of the [`LANES`] particles from `first`: the rate `h(k) + Δw(k)` (the held
+    /// control plus each particle's first increment) and the increments' cost `Σ_d c_d·Δw_d²`
+    /// so far.
+    #[inline(always)]
+    fn first_move(&self, x: &[f64], count: usize, first: usize) -> ([Lanes; CONTROL_DIM], Lanes) {
+        let c = &self.weights.increment;
+        let dw = [
+            Self::coordinate(x, count, first, 0),
+            Self::coordinate(x, count, first, 1),
+        ];
+        let mut rate = [[0.0; LANES]; CONTROL_DIM];
+        let mut increments = [0.0; LANES];
+        for p in 0..LANES {
+            rate[0][p] = self.held[0] + dw[0][p];
+            rate[1][p] = self.held[1] + dw[1][p];
+            increments[p] = c[0] * dw[0][p] * dw[0][p] + c[1] * dw[1][p] * dw[1][p];
+        }
+        (rate, increments)
+    }
+
     /// The rollouts following the reference's rates: `h(k+j) = h_d(k+j) + w̃(k+j)`.
     #[inline(always)]
     fn rollouts_on_path<const WRAP_ONCE: bool>(
@@ -578,18 +598,8 @@ impl RolloutObjective {
         let c = &self.weights.increment;
         let md = self.horizon.control;
 
-        let dw = [
-            Self::coordinate(x, count, first, 0),
-            Self::coordinate(x, count, first, 1),
-        ];
         // w̃(k) = w̃(k−1) + Δw(k).
-        let mut error = [[0.0; LANES]; CONTROL_DIM];
-        let mut increments = [0.0; LANES];
-        for p in 0..LANES {
-            error[0][p] = self.held[0] + dw[0][p];
-            error[1][p] = self.held[1] + dw[1][p];
-            increments[p] = c[0] * dw[0][p] * dw[0][p] + c[1] * dw[1][p] * dw[1][p];
-        }
+        let (mut error, mut increments) = self.first_move(x, count, first);
         let mut control_violation = [0.0; LANES];
         // The turn of w̃ over one period, and the step's whole turn (h_d's, then w̃'s).
         let mut own = TurnLanes::of(&error, period);
@@ -662,17 +672,7 @@ impl RolloutObjective {
         let c = &self.weights.increment;
         let md = self.horizon.control;
 
-        let dw = [
-            Self::coordinate(x, count, first, 0),
-            Self::coordinate(x, count, first, 1),
-        ];
-        let mut rate = [[0.0; LANES]; CONTROL_DIM];
-        let mut increments = [0.0; LANES];
-        for p in 0..LANES {
-            rate[0][p] = self.held[0] + dw[0][p];
-            rate[1][p] = self.held[1] + dw[1][p];
-            increments[p] = c[0] * dw[0][p] * dw[0][p] + c[1] * dw[1][p] * dw[1][p];
-        }
+        let (mut rate, mut increments) = self.first_move(x, count, first);
         let mut control_violation = [0.0; LANES];
         let mut turn = TurnLanes::of(&rate, period);
 

@@ -130,39 +130,13 @@ fn swarm_gaps_grow_with_the_control_horizon() {
 fn swarms_match_the_exact_solver_on_the_mpc_problems_of_a_circle_run() {
     // Drive the ideal robot round the circle with the exact MPC, and at every step solve the
     // same QP (state bounds and all) with both swarms.
-    let geometry = RobotGeometry::default();
-    let task = Task::Circle;
-    let reference = ReferenceTrajectory::sample(
-        &task,
-        &geometry,
-        task.paper_period(),
-        task.natural_duration(),
-    )
-    .expect("task");
-    let mut controller = Controller::new(ControllerConfig::mpc(), geometry, reference.period, 0)
-        .expect("controller");
-    let mut plant = IdealPlant::new(geometry);
-    let mut exact = QpSolver::new(QpSettings {
-        tolerance: 1e-10,
-        ..QpSettings::default()
-    });
     let mut pso = PsoSolver::new(PsoSettings::default(), 5);
     let mut qpso = QpsoSolver::new(QpsoSettings::default(), 6);
     let (mut pso_gaps, mut qpso_gaps) = (Vec::new(), Vec::new());
-    for k in 0..reference.steps() {
-        let window = reference.window(k);
-        let problem = controller
-            .problem(&plant.measurement(), &window)
-            .expect("problem")
-            .clone();
-        let best = exact.solve(&problem, None).expect("exact").cost;
+    for (problem, best) in problems_with_optima(0, 0, 0) {
         let scale = best.abs().max(1e-9);
         pso_gaps.push((pso.solve(&problem, None).expect("pso").cost - best) / scale);
         qpso_gaps.push((qpso.solve(&problem, None).expect("qpso").cost - best) / scale);
-        let step = controller
-            .step(&plant.measurement(), &window)
-            .expect("step");
-        plant.advance(step.control, reference.period);
     }
     let p = report("PSO  relative gap, circle MPC steps", &mut pso_gaps);
     let q = report("QPSO relative gap, circle MPC steps", &mut qpso_gaps);
