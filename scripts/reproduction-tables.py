@@ -102,7 +102,11 @@ def cdcr_table(*extra):
     """The Table 2 rows `cdcr table` prints (the first table of its output)."""
     import subprocess
 
-    cdcr = ROOT / "target" / "release" / "cdcr"
+    import os
+
+    cdcr = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "release" / "cdcr"
+    if not cdcr.is_absolute():
+        cdcr = ROOT / cdcr
     out = subprocess.run([str(cdcr), "table", "--plant", "lab", "--seeds", "10", *extra],
                          check=True, capture_output=True, text=True).stdout.splitlines()
     start = next(i for i, l in enumerate(out) if l.startswith("| controller | circle"))

@@ -346,6 +346,13 @@ segment() { # SEG
         report checked "$(since "$t0")" "$display" "parses (bash -n); not run: $reason"
         return 0
     fi
+    # python3 scripts/reproduction-tables.py rewrites docs/reproduction.md's tables: run here as
+    # --check, which fails if they are not what the sweeps' data and today's `cdcr table` give.
+    if [[ $seg =~ ^python3[[:space:]]+scripts/reproduction-tables\.py([[:space:]]|$) ]]; then
+        run_command "$display (as --check: the tables are current)" \
+            "python3 $(printf %q "$root/scripts/reproduction-tables.py") --check"
+        return
+    fi
     # cargo test: the workspace tests, which check.sh runs; the packages named must exist.
     if [[ $seg =~ ^cargo[[:space:]]+test([[:space:]]|$) ]]; then
         read -ra words <<<"$seg"
