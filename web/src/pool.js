@@ -123,16 +123,15 @@ export function experimentPool(first, make, size) {
       shares[w].push(r);
       return [w, shares[w].length - 1];
     });
-    // The workers with runs (every one of the first n, by either rule); any other is reset.
-    const used = shares.map((runs, w) => [runs, w]).filter(([runs]) => runs.length > 0);
     run = data.run ?? 0;
-    active = used.map(([, w]) => w);
+    // Either rule gives each of the first n workers a run; any other is reset.
+    active = shares.map((_, w) => w);
     owner = new Map(data.runs.map((r, j) => [r.controller, placed[j][0]]));
     progress.clear();
     results.clear();
     rounds = data.paused ? [] : [newRound()];
-    for (const [runs, w] of used) post(w, { ...data, runs });
-    for (let w = 0; w < workers.length; w++) if (!active.includes(w)) post(w, { type: "reset" });
+    shares.forEach((runs, w) => post(w, { ...data, runs }));
+    for (let w = n; w < workers.length; w++) post(w, { type: "reset" });
   }
 
   return {
