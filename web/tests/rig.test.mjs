@@ -21,6 +21,11 @@ const skipDaemon = skip || (!process.env.CDCR_SOCKETCAND_BIN && !existsSync(daem
 
 let browser, bridge, page, context, dir;
 
+// How long a page may take to show what the bridge sent: typically 100–200 ms here, but the two
+// cores are shared by Chromium's processes, the bridge and the simulated rig, and under load a
+// draw can wait seconds. (How fast the rig itself stops is bridge/tests/faults.rs's measure.)
+const SHOWN_MS = 5_000;
+
 // The bridge on `bind` (on `rig`, with a run log in the test's directory); web/tests/bridge.mjs.
 const startBridge = (bind, rig = ["--rig", "sim"], db = join(dir, "runs.sqlite")) => startBridgeAt(bind, rig, db);
 const killBridge = (which = bridge) => killBridgeOf(which);
@@ -128,7 +133,18 @@ async function panelPage() {
   const other = await context.newPage();
   await other.goto(bridge.url);
   await other.waitForFunction(() => window.cdcrRig?.connection === "connected", null, { timeout: 15_000 });
+  // And the page up (its core compiled, the form built): what it does while starting competes
+  // for the machine's two cores with the pages it is tested against.
+  await other.waitForFunction(() => document.body.dataset.state === "idle", null, { timeout: 30_000 });
   return other;
+}
+
+// A test that latched the e-stop and failed before resetting it leaves the rig refusing
+// everything: the tests after it start from a clear e-stop whatever came before.
+async function clearEstop() {
+  if (!(await page.evaluate(() => window.cdcrRig.estop))) return;
+  await page.click("#rig-reset");
+  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "false", null, { timeout: 5_000 });
 }
 
 // Waits until `p`'s plot of the run has measured and predicted points.
@@ -191,15 +207,17 @@ test("with the token: take control, run on the rig, measured against predicted",
 });
 
 test("Escape e-stops; Reset clears it", { skip }, async () => {
+  const pressed = Date.now();
   await page.keyboard.press("Escape");
-  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "true", null, { timeout: 2_000 });
+  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "true", null, { timeout: SHOWN_MS });
+  console.log(`Escape's E-STOP shown ${Date.now() - pressed} ms after the key`);
   assert.match(await page.locator("#rig-estop-state").textContent(), /E-STOP latched/);
   // Why, and how the drives took it: each was disabled and confirmed.
-  await page.waitForFunction(() => /^why: e-stop command by client \d+$/.test(document.getElementById("rig-estop-reason").textContent), null, { timeout: 2_000 });
+  await page.waitForFunction(() => /^why: e-stop command by client \d+$/.test(document.getElementById("rig-estop-reason").textContent), null, { timeout: SHOWN_MS });
   await page.waitForFunction(() => {
     const box = document.getElementById("rig-stop-report");
     return box.dataset.cause === "estop" && box.dataset.done === "true";
-  }, null, { timeout: 2_000 });
+  }, null, { timeout: SHOWN_MS });
   assert.match(await page.locator("#rig-stop-report").textContent(), /E-stop .*: every drive confirmed/);
   assert.equal(await page.locator("#rig-stop-report li[data-confirmed=true]").count(), 4);
   const seen = await bridgeView();
@@ -243,7 +261,7 @@ const barShown = (p) => p.evaluate(() => {
 // Scrolls `p` to the bottom; the bar must be there, whole, inside the viewport and on top.
 async function barAtBottom(p) {
   await p.evaluate(() => window.scrollTo(0, document.body.scrollHeight));
-  await p.waitForFunction(() => Math.abs(window.scrollY + innerHeight - document.documentElement.scrollHeight) <= 1, null, { timeout: 2_000 });
+  await p.waitForFunction(() => Math.abs(window.scrollY + innerHeight - document.documentElement.scrollHeight) <= 1, null, { timeout: SHOWN_MS });
   const bar = await barShown(p);
   assert.equal(bar.hidden, false);
   assert.ok(bar.top >= 0 && bar.bottom <= bar.innerHeight + 0.5, `the bar at ${bar.top}–${bar.bottom} px, the viewport ${bar.innerHeight} px`);
@@ -265,54 +283,61 @@ test("the E-STOP bar stays on screen at the bottom of the page; its E-STOP latch
   assert.equal(bar.bannerHidden, true, bar.bannerText);
   // Its E-STOP is the panel's: the same command, the same latch, the same reason.
   await page.click("#rig-bar-estop");
-  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "true", null, { timeout: 2_000 });
-  await page.waitForFunction(() => /^E-STOP latched: e-stop command by client \d+\./.test(document.getElementById("rig-bar-banner").textContent), null, { timeout: 2_000 });
-  await page.waitForFunction(() => document.getElementById("rig-bar-mode").textContent === "mode: estopped", null, { timeout: 2_000 });
+  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "true", null, { timeout: SHOWN_MS });
+  await page.waitForFunction(() => /^E-STOP latched: e-stop command by client \d+\./.test(document.getElementById("rig-bar-banner").textContent), null, { timeout: SHOWN_MS });
+  await page.waitForFunction(() => document.getElementById("rig-bar-mode").textContent === "mode: estopped", null, { timeout: SHOWN_MS });
   const latched = await barAtBottom(page); // still whole with its banner
   assert.equal(latched.banner, "estop");
   assert.equal(latched.bannerHidden, false);
   assert.equal((await bridgeView()).estop, true);
   await page.click("#rig-reset");
   await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "false", null, { timeout: 5_000 });
-  await page.waitForFunction(() => document.getElementById("rig-bar-banner").hidden, null, { timeout: 2_000 });
+  await page.waitForFunction(() => document.getElementById("rig-bar-banner").hidden, null, { timeout: SHOWN_MS });
 
   // A viewer on a phone: the bar fits 390 px without sideways scroll, says who the operator is,
   // and its E-STOP works (anyone may e-stop).
   const phone = await panelPage();
-  await phone.setViewportSize({ width: 390, height: 844 });
-  await phone.waitForFunction(() => document.getElementById("rig-bar").dataset.operator === "other", null, { timeout: 2_000 });
-  const small = await barAtBottom(phone);
-  console.log(`E-STOP bar at 390×844: ${small.height.toFixed(1)} px high`);
-  assert.ok(small.height <= 60, `the bar is ${small.height} px high at 390 px`);
-  assert.match(small.operator, /^operator: client \d+$/);
-  assert.notEqual(small.operator, `operator: client ${await phone.evaluate(() => window.cdcrRig.clientId)}`);
-  const viewerId = await phone.evaluate(() => window.cdcrRig.clientId);
-  // By keyboard alone: the bar comes after the page's content in the Tab order, so Tab from
-  // the page's last controls (the plot chooser of Export PNG) reaches its E-STOP, which shows a focus ring; Enter
-  // presses it.
-  await phone.focus("#png-plot");
-  let focus = null;
-  for (let i = 0; i < 5 && focus?.id !== "rig-bar-estop"; i++) {
-    await phone.keyboard.press("Tab");
-    focus = await phone.evaluate(() => {
-      const el = document.activeElement;
-      const style = getComputedStyle(el);
-      return { id: el.id, ring: style.outlineStyle !== "none" && parseFloat(style.outlineWidth) > 0 };
-    });
+  try {
+    await phone.setViewportSize({ width: 390, height: 844 });
+    await phone.waitForFunction(() => document.getElementById("rig-bar").dataset.operator === "other", null, { timeout: SHOWN_MS });
+    const small = await barAtBottom(phone);
+    console.log(`E-STOP bar at 390×844: ${small.height.toFixed(1)} px high`);
+    assert.ok(small.height <= 60, `the bar is ${small.height} px high at 390 px`);
+    assert.match(small.operator, /^operator: client \d+$/);
+    assert.notEqual(small.operator, `operator: client ${await phone.evaluate(() => window.cdcrRig.clientId)}`);
+    const viewerId = await phone.evaluate(() => window.cdcrRig.clientId);
+    // By keyboard alone: the bar comes after the page's content in the Tab order, so Tab from
+    // the page's last controls (the plot chooser of Export PNG) reaches its E-STOP, which shows a focus ring; Enter
+    // presses it.
+    await phone.focus("#png-plot");
+    let focus = null;
+    for (let i = 0; i < 5 && focus?.id !== "rig-bar-estop"; i++) {
+      await phone.keyboard.press("Tab");
+      focus = await phone.evaluate(() => {
+        const el = document.activeElement;
+        const style = getComputedStyle(el);
+        return { id: el.id, ring: style.outlineStyle !== "none" && parseFloat(style.outlineWidth) > 0 };
+      });
+    }
+    assert.deepEqual(focus, { id: "rig-bar-estop", ring: true });
+    const pressed = Date.now();
+    await phone.keyboard.press("Enter");
+    // The operator's page shows the viewer's e-stop (the rig itself stops within milliseconds
+    // of the bridge reading it: bridge/tests/faults.rs measures that).
+    await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "true", null, { timeout: SHOWN_MS });
+    console.log(`a viewer's E-STOP shown on the operator's page ${Date.now() - pressed} ms after its Enter`);
+    await phone.waitForFunction((id) => document.getElementById("rig-bar-banner").textContent.startsWith(`E-STOP latched: e-stop command by client ${id}.`), viewerId, { timeout: SHOWN_MS });
+    const phoneLatched = await barAtBottom(phone);
+    assert.ok(phoneLatched.bottom <= phoneLatched.innerHeight + 0.5);
+  } finally {
+    await phone.close();
+    await clearEstop();
   }
-  assert.deepEqual(focus, { id: "rig-bar-estop", ring: true });
-  await phone.keyboard.press("Enter");
-  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "true", null, { timeout: 2_000 });
-  await phone.waitForFunction((id) => document.getElementById("rig-bar-banner").textContent.startsWith(`E-STOP latched: e-stop command by client ${id}.`), viewerId, { timeout: 2_000 });
-  const phoneLatched = await barAtBottom(phone);
-  assert.ok(phoneLatched.bottom <= phoneLatched.innerHeight + 0.5);
-  await phone.close();
-  await page.click("#rig-reset");
-  await page.waitForFunction(() => document.getElementById("rig").dataset.estop === "false", null, { timeout: 5_000 });
   assert.equal((await bridgeView()).estop, false);
 });
 
 test("jog moves the rig to a bend; a target beyond the limits is refused", { skip }, async () => {
+  await clearEstop();
   assert.equal((await rigState()).role, "operator");
   await page.fill("#rig-jog-theta", "9");
   await page.click("#rig-jog");
@@ -326,6 +351,7 @@ test("jog moves the rig to a bend; a target beyond the limits is refused", { ski
 });
 
 test("a run too slow for the bridge's machine is refused, and the panel says what to change", { skip }, async () => {
+  await clearEstop();
   assert.equal((await rigState()).role, "operator");
   // QPSO-NMPC with 250 particles × 400 iterations at T = 10 ms: a step of 10⁵ predictions over
   // the horizon, far over the 5 ms (half the period) a step may take on any machine.
