@@ -105,7 +105,8 @@ impl SwarmRule for PsoRule {
             ..
         } = *settings;
         let (n, count) = (objective.dim(), p.count);
-        // The generation's (r₁, r₂), coordinate by coordinate, particle by particle.
+        // c·r with r = k·2⁻³² (k whole) is (c·2⁻³²)·k bit for bit: the scale folded in.
+        let (cognitive, social) = (cognitive * SwarmRng::UNIT32, social * SwarmRng::UNIT32);
         // The generation's raw draws, coordinate by coordinate, particle by particle (a loop of
         // their own, which vectorises); each gives that particle-dimension's (r₁, r₂).
         self.raw.resize(n * count, 0);
@@ -120,7 +121,7 @@ impl SwarmRule for PsoRule {
                 .zip(&mut self.velocity[range.clone()]);
             let pulls = p.best[range.clone()].iter().zip(&self.raw[range]);
             for ((x, v), (&own, &raw)) in moving.zip(pulls) {
-                let (r1, r2) = SwarmRng::unit_pair_from(raw);
+                let (r1, r2) = SwarmRng::whole_pair_from(raw);
                 let velocity =
                     inertia * *v + cognitive * r1 * (own - *x) + social * r2 * (global - *x);
                 let velocity = clamp(velocity, -width, width);

@@ -52,10 +52,24 @@ impl SwarmRng {
     #[inline(always)]
     #[must_use]
     pub fn unit_pair_from(raw: u64) -> (f64, f64) {
+        let (high, low) = Self::whole_pair_from(raw);
+        (high * UNIT32, low * UNIT32)
+    }
+
+    /// The two 32-bit halves of a raw draw as whole numbers in `[0, 2³²)`, exactly (the `2⁵²`
+    /// trick): [`unit_pair_from`](Self::unit_pair_from) before its scaling by `2⁻³²`. A factor
+    /// `c·2⁻³²` times one of them is `c` times the uniform, bit for bit (a power of two scales
+    /// exactly), with one multiplication fewer.
+    #[inline(always)]
+    #[must_use]
+    pub fn whole_pair_from(raw: u64) -> (f64, f64) {
         const TWO52: f64 = 4_503_599_627_370_496.0;
         let exact = |half: u64| f64::from_bits(half | 0x4330_0000_0000_0000) - TWO52;
-        (exact(raw >> 32) * UNIT32, exact(raw & 0xffff_ffff) * UNIT32)
+        (exact(raw >> 32), exact(raw & 0xffff_ffff))
     }
+
+    /// `2⁻³²`, the scale of [`whole_pair_from`](Self::whole_pair_from)'s numbers.
+    pub const UNIT32: f64 = UNIT32;
 
     /// A uniform `σ` on `[0, 1)` (31 bits), an independent uniform `u` on `(0, 1]` (30 bits, so
     /// `ln u` is finite) and an independent fair coin: the three numbers QPSO draws per dimension

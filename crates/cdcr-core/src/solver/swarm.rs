@@ -316,10 +316,28 @@ impl SwarmObjective for Objective {
     fn evaluate(&mut self, x: &[f64], cost: &mut [f64]) {
         let (n, count) = (self.dim, cost.len());
         let x = &x[..n * count];
-        cost.fill(self.constant);
         // xᵀ·H·x + L·x, as Σ_j x_j·(L_j + Σ_k H_jk·x_k).
         self.row_value.resize(count, 0.0);
-        for j in 0..n {
+        if n == 2 {
+            // Md = 1 (Table 1): one pass over the particles, the same operations in the same
+            // order as the general passes below, so the same bits.
+            let (x0, x1) = x.split_at(count);
+            let [h00, h01, h10, h11] = [
+                self.hessian[0],
+                self.hessian[1],
+                self.hessian[2],
+                self.hessian[3],
+            ];
+            let (l0, l1, constant) = (self.linear[0], self.linear[1], self.constant);
+            for ((c, &p), &q) in cost.iter_mut().zip(x0).zip(x1) {
+                let first = l0 + h00 * p + h01 * q;
+                let second = l1 + h10 * p + h11 * q;
+                *c = constant + p * first + q * second;
+            }
+        } else {
+            cost.fill(self.constant);
+        }
+        for j in (0..n).filter(|_| n != 2) {
             self.row_value.fill(self.linear[j]);
             for k in 0..n {
                 let h = self.hessian[j * n + k];
@@ -463,6 +481,25 @@ impl Particles {
     /// whether a random particle improves is a coin flip the processor cannot predict.
     pub fn keep_better(&mut self) {
         let count = self.count;
+        let select = |mask: u64, new: f64, old: f64| {
+            f64::from_bits((new.to_bits() & mask) | (old.to_bits() & !mask))
+        };
+        if self.best.len() == 2 * count && self.position.len() >= 2 * count {
+            // Md = 1 (Table 1): the costs and both coordinates in one pass.
+            let (b0, b1) = self.best.split_at_mut(count);
+            let (x0, x1) = self.position[..2 * count].split_at(count);
+            let kept = self.best_cost.iter_mut().zip(&self.cost);
+            for (((bc, &c), (b0, b1)), (&x0, &x1)) in kept
+                .zip(b0.iter_mut().zip(b1.iter_mut()))
+                .zip(x0.iter().zip(x1))
+            {
+                let mask = 0u64.wrapping_sub(u64::from(c < *bc));
+                *bc = select(mask, c, *bc);
+                *b0 = select(mask, x0, *b0);
+                *b1 = select(mask, x1, *b1);
+            }
+            return;
+        }
         // All-ones where the new position is better; selecting by mask keeps it branch-free.
         self.improved.clear();
         self.improved.extend(
@@ -471,9 +508,6 @@ impl Particles {
                 .zip(&self.best_cost)
                 .map(|(&c, &bc)| 0u64.wrapping_sub(u64::from(c < bc))),
         );
-        let select = |mask: u64, new: f64, old: f64| {
-            f64::from_bits((new.to_bits() & mask) | (old.to_bits() & !mask))
-        };
         for (d, best) in self.best.chunks_exact_mut(count).enumerate() {
             let position = &self.position[d * count..(d + 1) * count];
             for ((b, &x), &mask) in best.iter_mut().zip(position).zip(&self.improved) {
@@ -516,7 +550,7 @@ impl Particles {
         for &c in tail {
             least = lower(least, c);
         }
-        self.leader = costs.iter().position(|&c| c == least).unwrap_or(0);
+        self.leader = first_holding(costs, least);
     }
 
     /// The global best after `iterations` generations of a `dim`-dimensional search.
@@ -529,6 +563,23 @@ impl Particles {
             evaluations: self.count * (iterations + 1),
         }
     }
+}
+
+/// The first index whose value equals `least` (0 if none: `least` is NaN), four at a time.
+#[inline]
+fn first_holding(values: &[f64], least: f64) -> usize {
+    let chunks = values.chunks_exact(4);
+    let tail = chunks.remainder();
+    for (q, chunk) in chunks.enumerate() {
+        let hit = chunk.iter().fold(false, |any, &c| any | (c == least));
+        if hit {
+            return 4 * q + chunk.iter().position(|&c| c == least).unwrap_or(0);
+        }
+    }
+    let start = values.len() - tail.len();
+    tail.iter()
+        .position(|&c| c == least)
+        .map_or(0, |i| start + i)
 }
 
 /// The mean of `values` (eq 26's `mbest` along one coordinate, `inv_count = 1/N`), in four
@@ -920,6 +971,52 @@ mod tests {
         p.elect_leader();
         assert_eq!(p.leader, 1);
         assert_eq!(p.leader_coordinate(1), 4.0);
+    }
+
+    #[test]
+    fn the_two_coordinate_pass_keeps_what_the_general_one_keeps() {
+        // Md = 1's one pass against the rule itself, with ties, signed zeros and NaNs.
+        let values = [3.0, 1.0, f64::NAN, 1.0, -0.0, 0.0, 2.5, -1.0, 7.0];
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut pick = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            values[usize::try_from(state % 9).expect("small")]
+        };
+        for count in 1..=9 {
+            let mut p = Particles {
+                count,
+                position: (0..2 * count).map(|_| pick()).collect(),
+                cost: (0..count).map(|_| pick()).collect(),
+                best: (0..2 * count).map(|_| pick()).collect(),
+                best_cost: (0..count).map(|_| pick()).collect(),
+                leader: 0,
+                improved: Vec::new(),
+            };
+            let before = p.clone();
+            p.keep_better();
+            for i in 0..count {
+                let better = before.cost[i] < before.best_cost[i];
+                let from = if better {
+                    &before.position
+                } else {
+                    &before.best
+                };
+                let cost = if better {
+                    before.cost[i]
+                } else {
+                    before.best_cost[i]
+                };
+                assert_eq!(p.best_cost[i].to_bits(), cost.to_bits());
+                for d in 0..2 {
+                    assert_eq!(
+                        p.best[d * count + i].to_bits(),
+                        from[d * count + i].to_bits()
+                    );
+                }
+            }
+        }
     }
 
     #[test]
