@@ -156,7 +156,7 @@ async function measure(browser, server, drawing, last) {
   try {
     const page = await context.newPage();
     await page.goto(server.url);
-    await page.waitForFunction(() => window.cdcr?.readyAt !== undefined && !document.getElementById("run").disabled, null, { timeout: 60_000 });
+    await page.waitForFunction(() => Number.isFinite(window.cdcr?.readyAt) && !document.getElementById("run").disabled, null, { timeout: 60_000 });
     const tti = await page.evaluate(() => ({
       tti_ms: window.cdcr.readyAt,
       dom_content_loaded_ms: performance.getEntriesByType("navigation")[0].domContentLoadedEventEnd,
@@ -235,7 +235,7 @@ async function coldLoad(browser, server, before) {
     const first = server.requests.length;
     const load = loadavg()[0];
     await page.goto(server.url);
-    await page.waitForFunction(() => window.cdcr?.readyAt !== undefined && !document.getElementById("run").disabled, null, { timeout: 60_000 });
+    await page.waitForFunction(() => Number.isFinite(window.cdcr?.readyAt) && !document.getElementById("run").disabled, null, { timeout: 60_000 });
     const tti = await page.evaluate(() => ({
       tti_ms: window.cdcr.readyAt,
       dom_content_loaded_ms: performance.getEntriesByType("navigation")[0].domContentLoadedEventEnd,

@@ -24,7 +24,7 @@ async function load(page, go = () => page.goto(env.server.url)) {
   page.on("requestfinished", onFinished);
   const first = env.server.requests.length;
   await go();
-  await page.waitForFunction(() => window.cdcr?.readyAt !== undefined && !document.getElementById("run").disabled, null, { timeout: 60_000 });
+  await page.waitForFunction(() => Number.isFinite(window.cdcr?.readyAt) && !document.getElementById("run").disabled, null, { timeout: 60_000 });
   await page.waitForTimeout(300); // the last requestfinished events
   page.off("requestfinished", onFinished);
   return { bytes: (await Promise.all(sizes)).reduce((a, b) => a + b, 0), urls, answered: env.server.requests.slice(first) };

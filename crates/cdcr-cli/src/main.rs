@@ -28,6 +28,7 @@ mod set;
 mod sweep;
 mod table;
 
+use std::io::Write;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -117,11 +118,19 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(output) => {
-            #[allow(clippy::print_stdout)]
-            {
-                println!("{output}");
+            let mut out = std::io::stdout().lock();
+            match writeln!(out, "{output}").and_then(|()| out.flush()) {
+                Ok(()) => ExitCode::SUCCESS,
+                // A reader that stopped early (`cdcr run … | head`) is not a failure of ours.
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+                Err(e) => {
+                    #[allow(clippy::print_stderr)]
+                    {
+                        eprintln!("error: writing the output: {e}");
+                    }
+                    ExitCode::from(1)
+                }
             }
-            ExitCode::SUCCESS
         }
         Err(failure) => {
             #[allow(clippy::print_stderr)]

@@ -299,3 +299,24 @@ fn every_plant_flag_lists_every_preset() {
         }
     }
 }
+
+#[test]
+fn a_reader_that_stops_early_is_not_a_failure() {
+    // `cdcr run … | head -0`: the pipe's reader is gone before cdcr writes (the run takes longer
+    // than closing it). Broken pipe is the reader's choice: exit 0, no panic.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cdcr"))
+        .args(["run", "--task", "circle", "--controller", "qpso-mpc"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("cdcr runs");
+    drop(child.stdout.take());
+    let output = child.wait_with_output().expect("cdcr ends");
+    assert!(!stderr(&output).contains("panicked"), "{}", stderr(&output));
+    assert!(
+        output.status.success(),
+        "{:?}: {}",
+        output.status,
+        stderr(&output)
+    );
+}

@@ -27,7 +27,9 @@ export const page = {
   exploring: false, // the run in flight was started by an edit in explore mode
   explored: [], // explore mode: {edit, drawn} (performance.now()) of each edit's redraw (measure.mjs)
   problem: null, // the core's last refusal of the form's configuration: {path, value, reason, message}
-
+  sharedOrder: null, // the controllers of a restored link, in its order (share.js, main.js)
+  editAt: null, // explore mode: performance.now() of the edit whose re-run is in flight (runs.js)
+  readyAt: null, // performance.now() when the page became interactive (measure.mjs)
 };
 window.cdcr = page;
 
