@@ -1,7 +1,7 @@
 //! What the core offers and enforces, for an interface to show instead of repeating it: the
 //! tasks, controllers and plant presets with their defaults; the range of every bounded
 //! parameter by its JSON path (the very constants validation checks); what a configuration is
-//! (its task, controller and plant preset, as [`share`](crate::share) names them); and
+//! (its task, controller and plant preset, as [`share`] names them); and
 //! validation that names the JSON path of the first invalid value.
 //!
 //! JSON paths are the fields' names joined by dots, an array's element by its index:

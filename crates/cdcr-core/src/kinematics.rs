@@ -399,7 +399,7 @@ pub struct Reach {
 /// the straight robot `(0, 0, l)` gives `θ = 0` exactly. Off it: `α = atan2(y, x)` (the nearest
 /// tip is in the point's half-plane because `g(θ) ≥ 0`; on the axis every `α` is as near and
 /// this one is kept) and `θ` minimises `d²(θ) = (l·g(θ) − ρ)² + (l·h(θ) − z)²`: a scan of
-/// [`SCAN_INTERVALS`]` + 1` values of `θ`, then safeguarded Newton on `d²` (its first and
+/// 65 (`SCAN_INTERVALS + 1`) values of `θ`, then safeguarded Newton on `d²` (its first and
 /// second derivatives from [`ShapeTerms`]) inside the bracket of each local minimum of the
 /// scan, keeping the best (and the closed form if it is no farther). About 100 evaluations of
 /// the shape functions, a few microseconds; `libm` only and a fixed sequence of operations, so

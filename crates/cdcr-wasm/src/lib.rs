@@ -73,7 +73,7 @@ pub fn catalog() -> String {
 
 /// What a JSON configuration is, as JSON: `{task, controller, plant_preset, plant_base, swarm}`
 /// (`plant_preset` null for a modified preset; `plant_base` the preset a link writes it
-/// relative to; `swarm` as in [`catalog`]).
+/// relative to; `swarm` as in [`catalog()`]).
 ///
 /// # Errors
 /// An invalid configuration.

@@ -5,7 +5,7 @@
 //! [`LaneRng`] is what the swarms draw from: four xoshiro256++ streams advanced side by side, so
 //! a generation's draws are a loop without a serial dependency that vectorises (two lanes per
 //! SSE2 or `simd128` register). [`SwarmRng`] is one such stream, for the simulated sensors' noise
-//! and for tests. [`NaturalLog`] is the logarithm in `f64`, [`qpso_magnitudes`] the one QPSO
+//! and for tests. [`NaturalLog`] is the logarithm in `f64`, [`qpso_draws`] the one QPSO
 //! needs, in `f32` over four lanes.
 
 use rand_core::{Rng, SeedableRng};
