@@ -53,6 +53,48 @@ impl PsoSettings {
     }
 }
 
+/// What one coordinate's move needs besides its arrays: the coefficients (`c₁`, `c₂` already
+/// scaled by `2⁻³²`), the leader's coordinate and the box's side.
+#[derive(Clone, Copy)]
+struct Pulls {
+    inertia: f64,
+    cognitive: f64,
+    social: f64,
+    global: f64,
+    lo: f64,
+    hi: f64,
+}
+
+/// One coordinate of every particle moved: velocities pulled towards the personal and global
+/// bests, clamped to the box's width, positions clamped to the box. A function of its own, so
+/// its loop has the registers to itself.
+#[inline(never)]
+fn move_coordinate(
+    pulls: Pulls,
+    position: &mut [f64],
+    velocity: &mut [f64],
+    best: &[f64],
+    raw: &[u64],
+) {
+    let Pulls {
+        inertia,
+        cognitive,
+        social,
+        global,
+        lo,
+        hi,
+    } = pulls;
+    let width = hi - lo;
+    let moving = position.iter_mut().zip(velocity.iter_mut());
+    for ((x, v), (&own, &raw)) in moving.zip(best.iter().zip(raw)) {
+        let (r1, r2) = SwarmRng::whole_pair_from(raw);
+        let velocity = inertia * *v + cognitive * r1 * (own - *x) + social * r2 * (global - *x);
+        let velocity = clamp(velocity, -width, width);
+        *v = velocity;
+        *x = clamp(*x + velocity, lo, hi);
+    }
+}
+
 /// PSO over the box of the step's problem.
 pub type PsoSolver = Swarm<PsoRule>;
 
@@ -113,21 +155,21 @@ impl SwarmRule for PsoRule {
         rng.fill(&mut self.raw);
         for d in 0..n {
             let (lo, hi) = (objective.lower()[d], objective.upper()[d]);
-            let width = hi - lo;
-            let global = p.leader_coordinate(d);
             let range = d * count..(d + 1) * count;
-            let moving = p.position[range.clone()]
-                .iter_mut()
-                .zip(&mut self.velocity[range.clone()]);
-            let pulls = p.best[range.clone()].iter().zip(&self.raw[range]);
-            for ((x, v), (&own, &raw)) in moving.zip(pulls) {
-                let (r1, r2) = SwarmRng::whole_pair_from(raw);
-                let velocity =
-                    inertia * *v + cognitive * r1 * (own - *x) + social * r2 * (global - *x);
-                let velocity = clamp(velocity, -width, width);
-                *v = velocity;
-                *x = clamp(*x + velocity, lo, hi);
-            }
+            move_coordinate(
+                Pulls {
+                    inertia,
+                    cognitive,
+                    social,
+                    global: p.leader_coordinate(d),
+                    lo,
+                    hi,
+                },
+                &mut p.position[range.clone()],
+                &mut self.velocity[range.clone()],
+                &p.best[range.clone()],
+                &self.raw[range],
+            );
         }
     }
 
