@@ -23,10 +23,11 @@ use cdcr_core::controller::{Controller, ControllerConfig};
 use cdcr_core::cost::QpProblem;
 use cdcr_core::kinematics::RobotGeometry;
 use cdcr_core::model::{ControlReading, Horizon};
-use cdcr_core::plant::{IdealPlant, Plant};
 use cdcr_core::solver::{ActiveSetSolver, QpMethod, QpSettings, QpSolver, Solver, SolverConfig};
 use cdcr_core::trajectory::{ReferenceTrajectory, Task};
 use criterion::{Criterion, criterion_group, criterion_main};
+
+mod common;
 
 fn config(horizon: Horizon, method: QpMethod) -> ControllerConfig {
     let mut c = ControllerConfig::with_solver(SolverConfig::Qp(QpSettings {
@@ -37,41 +38,16 @@ fn config(horizon: Horizon, method: QpMethod) -> ControllerConfig {
     c
 }
 
-/// Drives the ideal robot with the exact MPC of `horizon` for `steps` steps; the reference,
-/// the measured state and the last control there.
+/// The ideal robot driven by the exact MPC of `horizon` for `steps` steps: the reference, the
+/// measured state and the last control there.
 fn situation(
     task: &Task,
     horizon: Horizon,
     steps: usize,
 ) -> (ReferenceTrajectory, [f64; 5], [f64; 2]) {
-    let geometry = RobotGeometry::default();
-    let reference = ReferenceTrajectory::sample_with_lookahead(
-        task,
-        &geometry,
-        task.paper_period(),
-        task.natural_duration(),
-        horizon.prediction + 1,
-    )
-    .expect("built-in task");
-    let mut controller = Controller::new(
-        config(horizon, QpMethod::InteriorPoint),
-        geometry,
-        reference.period,
-        0,
-    )
-    .expect("mpc");
-    let mut plant = IdealPlant::new(geometry);
-    for k in 0..steps {
-        let step = controller
-            .step(&plant.measurement(), &reference.window(k))
-            .expect("step");
-        plant.advance(step.control, reference.period);
-    }
-    (
-        reference,
-        plant.measurement(),
-        controller.previous_control(),
-    )
+    let config = config(horizon, QpMethod::InteriorPoint);
+    let (reference, measured, controller) = common::drive_with(config, task, steps);
+    (reference, measured, controller.previous_control())
 }
 
 /// The QP of step `k` of `situation`.

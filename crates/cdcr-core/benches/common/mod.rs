@@ -10,16 +10,26 @@ use cdcr_core::trajectory::{ReferenceTrajectory, Task};
 /// Drives the ideal robot with the exact MPC for `steps` steps and returns the reference, the
 /// measured state there and the last control, with the controller that got there.
 pub fn drive(task: &Task, steps: usize) -> (ReferenceTrajectory, [f64; 5], Controller) {
+    drive_with(ControllerConfig::mpc(), task, steps)
+}
+
+/// As [`drive`], with the exact MPC of `config` (its horizon, its QP method); the reference
+/// sampled past the run's end by the horizon.
+pub fn drive_with(
+    config: ControllerConfig,
+    task: &Task,
+    steps: usize,
+) -> (ReferenceTrajectory, [f64; 5], Controller) {
     let geometry = RobotGeometry::default();
-    let reference = ReferenceTrajectory::sample(
+    let reference = ReferenceTrajectory::sample_with_lookahead(
         task,
         &geometry,
         task.paper_period(),
         task.natural_duration(),
+        config.horizon.prediction + 1,
     )
     .expect("built-in task");
-    let mut controller =
-        Controller::new(ControllerConfig::mpc(), geometry, reference.period, 0).expect("mpc");
+    let mut controller = Controller::new(config, geometry, reference.period, 0).expect("mpc");
     let mut plant = IdealPlant::new(geometry);
     for k in 0..steps {
         let step = controller

@@ -320,7 +320,7 @@ impl SwarmObjective for Objective {
         self.row_value.resize(count, 0.0);
         if n == 2 {
             // Md = 1 (Table 1): one pass over the particles, the same operations in the same
-            // order as the general passes below, so the same bits.
+            // order as the general passes, so the same bits.
             let (x0, x1) = x.split_at(count);
             let [h00, h01, h10, h11] = [
                 self.hessian[0],
@@ -336,25 +336,25 @@ impl SwarmObjective for Objective {
             }
         } else {
             cost.fill(self.constant);
-        }
-        for j in (0..n).filter(|_| n != 2) {
-            self.row_value.fill(self.linear[j]);
-            for k in 0..n {
-                let h = self.hessian[j * n + k];
-                for (acc, &xk) in self
-                    .row_value
-                    .iter_mut()
-                    .zip(&x[k * count..(k + 1) * count])
-                {
-                    *acc += h * xk;
+            for j in 0..n {
+                self.row_value.fill(self.linear[j]);
+                for k in 0..n {
+                    let h = self.hessian[j * n + k];
+                    for (acc, &xk) in self
+                        .row_value
+                        .iter_mut()
+                        .zip(&x[k * count..(k + 1) * count])
+                    {
+                        *acc += h * xk;
+                    }
                 }
-            }
-            for ((c, &acc), &xj) in cost
-                .iter_mut()
-                .zip(&self.row_value)
-                .zip(&x[j * count..(j + 1) * count])
-            {
-                *c += xj * acc;
+                for ((c, &acc), &xj) in cost
+                    .iter_mut()
+                    .zip(&self.row_value)
+                    .zip(&x[j * count..(j + 1) * count])
+                {
+                    *c += xj * acc;
+                }
             }
         }
         // ρ·ε², ε the worst soft-row violation (0 if none).
@@ -484,7 +484,7 @@ impl Particles {
         let select = |mask: u64, new: f64, old: f64| {
             f64::from_bits((new.to_bits() & mask) | (old.to_bits() & !mask))
         };
-        if self.best.len() == 2 * count && self.position.len() >= 2 * count {
+        if self.best.len() == 2 * count {
             // Md = 1 (Table 1): the costs and both coordinates in one pass.
             let (b0, b1) = self.best.split_at_mut(count);
             let (x0, x1) = self.position[..2 * count].split_at(count);
