@@ -187,6 +187,16 @@ fn pick(mask: u64, a: f64, b: f64) -> f64 {
     f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask))
 }
 
+/// `b` if `a < b`, else `a`: [`f64::max`] wherever `a` is not NaN (the rollout's first
+/// arguments never are), ties included (libm's `fmax` returns its first argument then too), in one
+/// instruction on every target. WebAssembly has no `maxnum`, so there `f64::max` is a call to
+/// libm's `fmax` per lane, which keeps the loop from vectorising; this compare-and-select is
+/// `f64x2.pmax` (natively, `maxpd`).
+#[inline(always)]
+fn larger(a: f64, b: f64) -> f64 {
+    if a < b { b } else { a }
+}
+
 /// The sines and cosines of [`LANES`] angles.
 #[derive(Clone, Copy, Debug, Default)]
 struct RotationLanes {
@@ -555,12 +565,13 @@ impl RolloutObjective {
         if let Some((r, v)) = self.cable {
             for p in 0..LANES {
                 let along = r * h[0][p];
-                let across = r * at.theta[p].max(0.0) * h[1][p];
+                let across = r * larger(at.theta[p], 0.0) * h[1][p];
                 let (s, c) = (at.alpha.sin[p], at.alpha.cos[p]);
-                let fastest = (along * c - across * s)
-                    .abs()
-                    .max((along * s + across * c).abs());
-                let excess = (fastest - v).max(0.0);
+                let fastest = larger(
+                    (along * c - across * s).abs(),
+                    (along * s + across * c).abs(),
+                );
+                let excess = larger(fastest - v, 0.0);
                 violation[p] += excess * excess;
             }
         }
@@ -622,9 +633,10 @@ impl RolloutObjective {
                             error[d][p] += dw[p];
                             increments[p] += c[d] * dw[p] * dw[p];
                             let rate = target.rate[d] + error[d][p];
-                            let v = (rate - self.control_max[d])
-                                .max(self.control_min[d] - rate)
-                                .max(0.0);
+                            let v = larger(
+                                larger(rate - self.control_max[d], self.control_min[d] - rate),
+                                0.0,
+                            );
                             control_violation[p] += v * v;
                         }
                     }
@@ -690,9 +702,13 @@ impl RolloutObjective {
                     for p in 0..LANES {
                         rate[d][p] += dw[p];
                         increments[p] += c[d] * dw[p] * dw[p];
-                        let v = (rate[d][p] - self.control_max[d])
-                            .max(self.control_min[d] - rate[d][p])
-                            .max(0.0);
+                        let v = larger(
+                            larger(
+                                rate[d][p] - self.control_max[d],
+                                self.control_min[d] - rate[d][p],
+                            ),
+                            0.0,
+                        );
                         control_violation[p] += v * v;
                     }
                 }
@@ -805,7 +821,7 @@ impl RolloutObjective {
             let values = &state[limit.component];
             for p in 0..LANES {
                 let v = values[p];
-                worst[p] = worst[p].max(limit.lower - v).max(v - limit.upper);
+                worst[p] = larger(larger(worst[p], limit.lower - v), v - limit.upper);
             }
         }
     }
@@ -1271,6 +1287,36 @@ mod tests {
             .assess(&[0.3, 0.0, 0.0, 0.0, -0.3, 0.0])
             .expect("length");
         assert_eq!(within.control_violation, 0.0);
+    }
+
+    #[test]
+    fn larger_is_libms_fmax_wherever_the_first_is_not_nan() {
+        // Ties of signed zeros, infinities, subnormals, NaN second arguments: the bits of libm's
+        // `fmax` (what `f64::max` calls in WebAssembly), and the value of `f64::max`.
+        let values = [
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            1e-310,
+            -1e-310,
+            2.5,
+            f64::MAX,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
+        for &a in values.iter().filter(|a| !a.is_nan()) {
+            for &b in &values {
+                let got = larger(a, b);
+                assert_eq!(
+                    got.to_bits(),
+                    libm::fmax(a, b).to_bits(),
+                    "larger({a:e}, {b:e})"
+                );
+                assert!(got == a.max(b), "larger({a:e}, {b:e}) = {got:e}");
+            }
+        }
     }
 
     #[test]
