@@ -581,9 +581,10 @@ fn running_minima(first: f64, chunks: core::slice::ChunksExact<'_, f64>) -> [f64
 
 /// [`running_minima`] in WebAssembly: the same minima as two `f64x2.pmin` lanes (`pmin(m, c)` is
 /// `c < m ? c : m`, [`lower`] exactly). Written out because the compiler leaves the four lanes
-/// scalar there, as compare-and-`select`s that the browser's compiler turns into branches, one
-/// mispredicted in two while the swarm's costs fall (the election took 14 % of a PSO run in
-/// Chromium, against 8 % natively, where the same code is `minpd`).
+/// scalar there, as compare-and-`f64.select`s, which V8 on x86-64 most likely compiles to
+/// branches (it has no floating-point conditional move), unpredictable while the swarm's costs
+/// fall: the election took 14 % of a PSO run's samples in Chromium against 8 % natively, where
+/// the same code is `minpd`, and this cut the whole run by 8 %.
 #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
 #[inline(always)]
 fn running_minima(first: f64, chunks: core::slice::ChunksExact<'_, f64>) -> [f64; 4] {
