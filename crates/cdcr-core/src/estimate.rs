@@ -272,7 +272,7 @@ impl PlaneAngle {
         self.alpha += self.rate * dt;
         self.variance += self.rate_noise * self.rate_noise * dt;
         let bent2 = beta[0] * beta[0] + beta[1] * beta[1];
-        let fade = ((libm::sqrt(bent2) - 2.0 * self.noise) / (2.0 * self.noise)).clamp(0.0, 1.0);
+        let fade = ((bent2.sqrt() - 2.0 * self.noise) / (2.0 * self.noise)).clamp(0.0, 1.0);
         if fade > 0.0 && self.variance > 0.0 {
             let reading = self.noise * self.noise / bent2;
             let gain = fade * self.variance / (self.variance + reading);

@@ -628,7 +628,7 @@ pub fn tracking_error(state: &[f64; STATE_DIM], reference: &[f64; STATE_DIM]) ->
         state[1] - reference[1],
         state[2] - reference[2],
     ];
-    libm::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
 }
 
 /// The log of a run.
@@ -828,8 +828,9 @@ impl Metrics {
                 target[1] - start[1],
                 target[2] - start[2],
             ];
-            let length =
-                libm::sqrt(line[0] * line[0] + line[1] * line[1] + line[2] * line[2]).max(1e-12);
+            let length = (line[0] * line[0] + line[1] * line[1] + line[2] * line[2])
+                .sqrt()
+                .max(1e-12);
             let beyond = log
                 .records
                 .iter()
@@ -850,7 +851,7 @@ impl Metrics {
             task: config.task.name().to_owned(),
             steps: log.records.len(),
             mean_error_cm: mean,
-            std_error_cm: libm::sqrt(variance),
+            std_error_cm: variance.sqrt(),
             max_error_cm: max,
             final_error_cm: errors.last().copied().unwrap_or(0.0),
             steady_error_cm: steady,

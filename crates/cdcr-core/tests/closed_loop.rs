@@ -42,11 +42,12 @@ fn run(config: &ControllerConfig, task: &Task, seed: u64) -> Run {
         plant.advance(step.control, reference.period);
         let s = plant.state();
         let d = reference.samples[k + 1].state;
-        out.errors.push(libm::sqrt(
-            (s[0] - d[0]) * (s[0] - d[0])
+        out.errors.push(
+            ((s[0] - d[0]) * (s[0] - d[0])
                 + (s[1] - d[1]) * (s[1] - d[1])
-                + (s[2] - d[2]) * (s[2] - d[2]),
-        ));
+                + (s[2] - d[2]) * (s[2] - d[2]))
+                .sqrt(),
+        );
         out.controls.push(step.control);
         out.states.push(s);
     }

@@ -89,7 +89,7 @@ impl ImuModel {
             } else {
                 0.0
             };
-            let fresh = s * libm::sqrt(1.0 - phi * phi);
+            let fresh = s * (1.0 - phi * phi).sqrt();
             for i in 0..3 {
                 self.error[i] = phi * self.error[i] + self.orientation_rng.sample(fresh);
             }
@@ -119,7 +119,7 @@ pub fn exp_rotation(delta: &Vector3<f64>) -> Matrix3<f64> {
     let (a, b) = if angle2 < 1e-8 {
         (1.0 - angle2 / 6.0, 0.5 - angle2 / 24.0)
     } else {
-        let angle = libm::sqrt(angle2);
+        let angle = angle2.sqrt();
         let half = libm::sin(0.5 * angle);
         (libm::sin(angle) / angle, 2.0 * half * half / angle2)
     };
@@ -138,7 +138,7 @@ mod tests {
         #[allow(clippy::cast_precision_loss)]
         let n = values.len() as f64;
         let mean = values.iter().sum::<f64>() / n;
-        libm::sqrt(values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n)
+        (values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n).sqrt()
     }
 
     #[test]

@@ -39,7 +39,7 @@ impl GaussianNoise {
         }
         let (a, b) = self.rng.unit_pair();
         // a ∈ [0, 1) → u ∈ (0, 1]: the logarithm stays finite (|z| ≤ 6.7).
-        let radius = libm::sqrt(-2.0 * libm::log(1.0 - a));
+        let radius = (-2.0 * libm::log(1.0 - a)).sqrt();
         let angle = TAU * b;
         self.spare = Some(radius * libm::sin(angle));
         radius * libm::cos(angle)

@@ -71,7 +71,7 @@ impl Drift {
                 *w = rng.uniform(0.5, 1.0);
             }
             // Σ a_k²/2 = A²: the sum's standard deviation is the configured amplitude.
-            let norm = libm::sqrt(2.0 / weights.iter().map(|w| w * w).sum::<f64>());
+            let norm = (2.0 / weights.iter().map(|w| w * w).sum::<f64>()).sqrt();
             for k in 0..DRIFT_TERMS {
                 drift.amplitude[axis][k] = config.amplitude * weights[k] * norm;
                 drift.omega[axis][k] = rng.uniform(0.1 * top, top);
@@ -587,15 +587,14 @@ mod tests {
     fn rms(values: &[f64]) -> f64 {
         #[allow(clippy::cast_precision_loss)]
         let n = values.len().max(1) as f64;
-        libm::sqrt(values.iter().map(|v| v * v).sum::<f64>() / n)
+        (values.iter().map(|v| v * v).sum::<f64>() / n).sqrt()
     }
 
     fn distance(a: &[f64; 5], b: &[f64; 5]) -> f64 {
-        libm::sqrt(
-            (a[0] - b[0]) * (a[0] - b[0])
-                + (a[1] - b[1]) * (a[1] - b[1])
-                + (a[2] - b[2]) * (a[2] - b[2]),
-        )
+        ((a[0] - b[0]) * (a[0] - b[0])
+            + (a[1] - b[1]) * (a[1] - b[1])
+            + (a[2] - b[2]) * (a[2] - b[2]))
+            .sqrt()
     }
 
     /// The loop of `tests/closed_loop.rs`, on any plant, with estimation errors.
