@@ -2,12 +2,13 @@
 // spiral runs of one controller, printing each WebAssembly function's share of the samples
 // (self time), largest first. Function names need a build that keeps the name section:
 // scripts/profile-wasm.sh builds one (web/pkg-named/, git-ignored) and runs this.
-// `node web/bench/profile-chromium.mjs [CONTROLLER] [PKG] [PLANT]` (qpso-mpc, pkg-named, ideal).
+// `node web/bench/profile-chromium.mjs [CONTROLLER] [PKG] [PLANT] [RUNS]` (qpso-mpc, pkg-named,
+// ideal, 5).
 import { launchChromium } from "../tests/chromium.mjs";
 import { serve } from "../tests/serve.mjs";
 
-const [controller = "qpso-mpc", pkg = "pkg-named", plant = "ideal"] = process.argv.slice(2);
-const RUNS = 5;
+const [controller = "qpso-mpc", pkg = "pkg-named", plant = "ideal", runs = "5"] = process.argv.slice(2);
+const RUNS = Number(runs);
 const server = await serve({ log: false });
 const browser = await launchChromium();
 try {

@@ -456,7 +456,7 @@ impl StateEstimator for Ekf {
         }
         self.previous_encoders = Some(*encoders);
         let beta = imu_bending(&imu.orientation);
-        self.theta = libm::hypot(beta[0], beta[1]);
+        self.theta = crate::kinematics::hypot(beta[0], beta[1]);
         self.plane.update(time, beta);
     }
 
@@ -580,7 +580,7 @@ impl StateEstimator for Fusion {
         self.encoder_beta = e;
 
         let measured = imu_bending(&imu.orientation);
-        let theta = libm::hypot(measured[0], measured[1]);
+        let theta = crate::kinematics::hypot(measured[0], measured[1]);
         // Measurement noise of β_imu: σ along β, σ·θ/sin θ across it (eq 5's z axis tilted by
         // the orientation error; α's error is the azimuth error of that axis over sin θ).
         let sigma = self.orientation_noise;
@@ -619,7 +619,7 @@ impl StateEstimator for Fusion {
     }
 
     fn estimate(&self) -> [f64; STATE_DIM] {
-        let theta = libm::hypot(self.beta[0], self.beta[1]);
+        let theta = crate::kinematics::hypot(self.beta[0], self.beta[1]);
         let alpha = self.plane.alpha();
         let p = tip_position(&self.nominal, JointState::new(theta, alpha));
         [p.x, p.y, p.z, theta, alpha]

@@ -790,7 +790,7 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
         clippy::cast_sign_loss,
         clippy::cast_precision_loss
     )]
-    let index = libm::round((sorted.len() - 1) as f64 * q) as usize;
+    let index = ((sorted.len() - 1) as f64 * q).round() as usize;
     sorted[index.min(sorted.len() - 1)]
 }
 
@@ -811,7 +811,7 @@ impl Metrics {
         let variance = errors.iter().map(|e| (e - mean) * (e - mean)).sum::<f64>() / n;
         let max = errors.iter().copied().fold(0.0, f64::max);
         let initial = errors.first().copied().unwrap_or(0.0);
-        let steady_from = libm::ceil(4.0 / log.period - 1e-9);
+        let steady_from = (4.0 / log.period - 1e-9).ceil();
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let steady_from = steady_from as usize;
         let steady = (steady_from < errors.len())

@@ -251,7 +251,7 @@ pub fn joint_from_cable_lengths(geometry: &RobotGeometry, delta: [f64; 4]) -> Jo
     let c = 0.5 * (delta[0] - delta[2]);
     let s = 0.5 * (delta[1] - delta[3]);
     JointState {
-        theta: libm::hypot(c, s) / geometry.routing_radius,
+        theta: hypot(c, s) / geometry.routing_radius,
         alpha: libm::atan2(s, c),
     }
 }
@@ -307,7 +307,7 @@ pub fn tip_position(geometry: &RobotGeometry, joint: JointState) -> Vector3<f64>
 pub fn joint_from_orientation(rotation: &Matrix3<f64>) -> JointState {
     let (bx, by, bz) = (rotation[(0, 2)], rotation[(1, 2)], rotation[(2, 2)]);
     JointState {
-        theta: libm::atan2(libm::hypot(bx, by), bz),
+        theta: libm::atan2(hypot(bx, by), bz),
         alpha: libm::atan2(by, bx),
     }
 }
@@ -349,7 +349,7 @@ pub fn joint_from_pose(rotation: &Matrix3<f64>, position: &Vector3<f64>) -> Join
 /// ```
 #[must_use]
 pub fn inverse_kinematics(position: &Vector3<f64>) -> JointState {
-    let rho = libm::hypot(position.x, position.y);
+    let rho = hypot(position.x, position.y);
     JointState {
         theta: 2.0 * libm::atan2(rho, position.z),
         alpha: libm::atan2(position.y, position.x),
@@ -417,7 +417,7 @@ pub fn nearest_reachable(geometry: &RobotGeometry, position: &Vector3<f64>) -> R
             residual: closed_residual,
         };
     }
-    let rho = libm::hypot(position.x, position.y);
+    let rho = hypot(position.x, position.y);
     let z = position.z;
     // d²(θ) and its first two derivatives.
     let profile = |theta: f64| {
@@ -582,10 +582,64 @@ pub fn cable_speeds(geometry: &RobotGeometry, joint: JointState, rates: [f64; 2]
     ]
 }
 
+/// `√(x² + y²)` without undue overflow or underflow: `libm::hypot` (libm 0.2's, after musl's
+/// `hypot.c`, MIT) bit for bit, with `f64::sqrt` for its square root. IEEE 754 rounds a square
+/// root exactly, so the bits are libm's; but libm's own `sqrt` is a software loop in WebAssembly
+/// (its instruction needs a nightly feature there), and `f64::sqrt` is the instruction on every
+/// target. `hypot_is_libms` checks the bits.
+#[must_use]
+pub fn hypot(x: f64, y: f64) -> f64 {
+    /// `x²` as an unevaluated sum `hi + lo` (Dekker's split at 2²⁷ + 1).
+    fn square(x: f64) -> (f64, f64) {
+        const SPLIT: f64 = 134_217_729.0;
+        let xc = x * SPLIT;
+        let xh = x - xc + xc;
+        let xl = x - xh;
+        let hi = x * x;
+        let lo = xh * xh - hi + 2. * xh * xl + xl * xl;
+        (hi, lo)
+    }
+    let (x1p700, x1p_700) = (
+        f64::from_bits(0x6bb0_0000_0000_0000),
+        f64::from_bits(0x1430_0000_0000_0000),
+    );
+    // |x| ≥ |y|.
+    let (mut ux, mut uy) = (x.to_bits() & (u64::MAX >> 1), y.to_bits() & (u64::MAX >> 1));
+    if ux < uy {
+        core::mem::swap(&mut ux, &mut uy);
+    }
+    let (ex, ey) = (ux >> 52, uy >> 52);
+    let (mut x, mut y) = (f64::from_bits(ux), f64::from_bits(uy));
+    // hypot(±∞, NaN) is +∞.
+    if ey == 0x7ff {
+        return y;
+    }
+    if ex == 0x7ff || uy == 0 {
+        return x;
+    }
+    if ex - ey > 64 {
+        return x + y;
+    }
+    // Scaled so that the squares neither overflow nor underflow.
+    let mut z = 1.0;
+    if ex > 0x3ff + 510 {
+        z = x1p700;
+        x *= x1p_700;
+        y *= x1p_700;
+    } else if ey < 0x3ff - 450 {
+        z = x1p_700;
+        x *= x1p700;
+        y *= x1p700;
+    }
+    let (hx, lx) = square(x);
+    let (hy, ly) = square(y);
+    z * (ly + lx + hy + hx).sqrt()
+}
+
 /// Wraps an angle to `(−π, π]`, rad.
 #[must_use]
 pub fn wrap_angle(angle: f64) -> f64 {
-    let wrapped = angle - TAU * libm::floor((angle + PI) / TAU);
+    let wrapped = angle - TAU * ((angle + PI) / TAU).floor();
     // floor puts exact odd multiples of π at −π; the interval is half-open the other way.
     if wrapped <= -PI {
         wrapped + TAU
@@ -623,6 +677,56 @@ mod tests {
 
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    #[allow(clippy::disallowed_methods)] // libm's hypot, the reference
+    fn hypot_is_libms() {
+        // Every exponent (random bit patterns), near neighbours, zeros, subnormals, infinities
+        // and NaNs: the bits of libm::hypot.
+        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let specials = [
+            0.0,
+            -0.0,
+            1.0,
+            -3.0,
+            4.0,
+            1e-310,
+            f64::MIN_POSITIVE,
+            f64::MAX,
+            1e300,
+            1e-300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
+        let mut pairs: Vec<(f64, f64)> = specials
+            .iter()
+            .flat_map(|&a| specials.iter().map(move |&b| (a, b)))
+            .collect();
+        for _ in 0..100_000 {
+            let (a, b) = (f64::from_bits(next()), f64::from_bits(next()));
+            pairs.push((a, b));
+            // Close in magnitude, and within a few hundred exponents of 1, as a robot's are.
+            let near = f64::from_bits(a.to_bits() ^ (next() & 0xf_ffff_ffff));
+            pairs.push((a, near));
+            #[allow(clippy::cast_precision_loss)]
+            let scale = ((next() >> 11) as f64 / (1_u64 << 53) as f64 - 0.5) * 100.0;
+            pairs.push((scale, scale * 0.37));
+        }
+        for (a, b) in pairs {
+            let (got, want) = (hypot(a, b), libm::hypot(a, b));
+            assert!(
+                got.to_bits() == want.to_bits() || (got.is_nan() && want.is_nan()),
+                "hypot({a:e}, {b:e}) = {got:e}, libm {want:e}"
+            );
+        }
+    }
 
     const PAPER_THETA: f64 = 5.0 * PI / 6.0;
     const PAPER_ALPHA: f64 = PI / 3.0;

@@ -184,7 +184,7 @@ impl Task {
                 let last = waypoints.len() - 1;
                 let position = (t / segment_time).max(0.0);
                 #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-                let seg = (libm::floor(position) as usize).min(last.saturating_sub(1));
+                let seg = (position.floor() as usize).min(last.saturating_sub(1));
                 #[allow(clippy::cast_precision_loss)]
                 let frac = (position - seg as f64).clamp(0.0, 1.0);
                 let (a, b) = (waypoints[seg], waypoints[(seg + 1).min(last)]);
@@ -261,7 +261,7 @@ impl ReferenceTrajectory {
                 "must be finite and positive",
             ));
         }
-        let steps = libm::floor(duration / period + 1e-9);
+        let steps = (duration / period + 1e-9).floor();
         #[allow(clippy::cast_precision_loss)]
         if steps < 1.0 || steps >= MAX_SAMPLES as f64 {
             return Err(CoreError::invalid(

@@ -462,8 +462,9 @@ fn for_a_small_error_the_first_control_is_close_to_the_linear_mpcs() {
                 .expect("nmpc");
         nonlinear.set_previous_control(now.control);
         let swarm = nonlinear.step(&measured, &window).expect("step").control;
-        let correction = libm::hypot(exact[0] - now.control[0], exact[1] - now.control[1]);
-        let gap = libm::hypot(swarm[0] - exact[0], swarm[1] - exact[1]);
+        let correction =
+            cdcr_core::kinematics::hypot(exact[0] - now.control[0], exact[1] - now.control[1]);
+        let gap = cdcr_core::kinematics::hypot(swarm[0] - exact[0], swarm[1] - exact[1]);
         eprintln!(
             "{} k={k} δΘ=({dtheta}, {dalpha}): mpc {exact:?}, qpso-nmpc {swarm:?}, \
              correction {correction:.2e}, gap {:.2} %",

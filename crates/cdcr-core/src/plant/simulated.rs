@@ -260,7 +260,7 @@ impl SimulatedPlant {
 
     /// The rest before the run: IMU samples of the straight, still robot, the last one at `t = 0`.
     fn rest(&mut self) {
-        let samples = libm::floor(self.config.rest_time / self.imu_interval + 1e-9);
+        let samples = (self.config.rest_time / self.imu_interval + 1e-9).floor();
         if samples < 1.0 {
             return;
         }
@@ -340,7 +340,7 @@ impl SimulatedPlant {
 
     /// The substeps of one period; `targets_at(τ)` gives the servo targets `τ` seconds in.
     fn integrate(&mut self, period: f64, alpha_rate: f64, targets_at: impl Fn(f64) -> [f64; 4]) {
-        let raw = libm::ceil(period / self.config.substep - 1e-9);
+        let raw = (period / self.config.substep - 1e-9).ceil();
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let n = raw.clamp(1.0, f64::from(MAX_SUBSTEPS)) as u32;
         let dt = period / f64::from(n);
@@ -392,7 +392,7 @@ impl SimulatedPlant {
     /// by the commanded rate (`alpha_step`, rad), as the ideal plant does.
     fn update_shape(&mut self, alpha_step: f64) {
         let [u, v] = self.shape;
-        let bend = libm::hypot(u, v);
+        let bend = crate::kinematics::hypot(u, v);
         let alpha = if bend > 0.0 {
             unwrap_angle(self.joint.alpha, libm::atan2(v, u))
         } else {
@@ -425,7 +425,7 @@ impl SimulatedPlant {
     fn encoder_reading(&self) -> [f64; 4] {
         let q = self.config.servo.encoder_resolution;
         if q > 0.0 {
-            self.spools.map(|p| libm::round(p / q) * q)
+            self.spools.map(|p| (p / q).round() * q)
         } else {
             self.spools
         }
