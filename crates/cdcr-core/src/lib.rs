@@ -29,10 +29,11 @@
 //! ## Determinism
 //!
 //! The core has no I/O, no clock, no threads; randomness comes in as an explicit seed. Every
-//! transcendental function goes through [`libm`] (`sqrt`, which IEEE 754 rounds exactly, is `f64::sqrt`:
-//! the instruction on both targets) and no code uses `mul_add`, so the same inputs
+//! transcendental function goes through [`libm`] and no code uses `mul_add`, so the same inputs
 //! and seed give the same bits natively and in WebAssembly. The crate's `clippy.toml` forbids the
-//! `std` versions.
+//! `std` versions. The operations IEEE 754 defines exactly (`sqrt`, `floor`, `ceil`, `round`) are
+//! `std`'s, the instructions on both targets (libm's are software loops in WebAssembly), and
+//! `hypot` is [`kinematics::hypot`], libm's bit for bit on that `sqrt`.
 
 pub mod catalog;
 pub mod controller;
