@@ -1039,9 +1039,10 @@ impl PageFiles {
 /// Serves one file of the page (`/` is `index.html`), or 404 for anything the manifest does
 /// not list. A browser that accepts brotli or gzip gets the copy the page's build wrote beside
 /// the file (`web/build.mjs`, `scripts/wasm-bundle.sh`: `dist/page.js.br`, `dist/page.js.gz`),
-/// unless that copy is older than the file (a source edited since goes out as it is). `Cache-Control: no-cache` with the file's
-/// `Last-Modified` lets the browser keep what it fetched and reuse it after a 304: the worker's
-/// request for the wasm right after the page's costs no body.
+/// unless that copy is older than the file (a source edited since goes out as it is).
+/// `Cache-Control: no-cache` with the file's `Last-Modified` lets the browser keep what it
+/// fetched and reuse it after a 304: the worker's request for the wasm right after the page's
+/// costs no body.
 async fn page_file(files: Arc<PageFiles>, request: Request) -> Response {
     let path = request.uri().path().trim_start_matches('/');
     let file = if path.is_empty() { "index.html" } else { path };

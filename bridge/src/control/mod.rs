@@ -12,9 +12,9 @@
 //! then samples the rig and, by mode, holds, moves towards a jog target at bounded rates, or
 //! takes one experiment step, then publishes the tick's telemetry, always, fault or not.
 //!
-//! An experiment step is the rig crate's loop ([`RigRun`](cdcr_rig::run::RigRun)) split around the planner thread:
-//! [`RigRun::observe`](cdcr_rig::run::RigRun::observe) here, [`Planner::plan`](cdcr_core::experiment::Planner::plan) there, the [`SafetyPolicy`] here, then
-//! [`RigRun::apply`](cdcr_rig::run::RigRun::apply). The loop waits for the plan until [`PLAN_SHARE`] of the period, still
+//! An experiment step is the rig crate's loop ([`RigRun`]) split around the planner thread:
+//! [`RigRun::observe`] here, [`Planner::plan`] there, the [`SafetyPolicy`] here, then
+//! [`RigRun::apply`]. The loop waits for the plan until [`PLAN_SHARE`] of the period, still
 //! handling commands; a plan not ready by then is a late tick (the rig holds), and
 //! [`ControlConfig::max_late_ticks`] late ticks in a row end the run with an `overrun` fault.
 //! Before a run starts, its controller is measured on the planner thread for
@@ -29,6 +29,11 @@
 //! Here: the loop, its inbox, its modes, stops and faults, and telemetry. Beside it:
 //! `experiment.rs` (a run: start, admission, steps, end), `planner.rs` (the planner thread),
 //! `commission.rs` (commissioning), `timing.rs` (the loop's timing).
+//!
+//! [`RigRun`]: cdcr_rig::run::RigRun
+//! [`RigRun::observe`]: cdcr_rig::run::RigRun::observe
+//! [`RigRun::apply`]: cdcr_rig::run::RigRun::apply
+//! [`Planner::plan`]: cdcr_core::experiment::Planner::plan
 
 mod commission;
 mod experiment;

@@ -684,12 +684,7 @@ mod tests {
         // Every exponent (random bit patterns), near neighbours, zeros, subnormals, infinities
         // and NaNs: the bits of libm::hypot.
         let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
-        let mut next = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            seed
-        };
+        let mut next = || crate::xorshift64(&mut seed);
         let specials = [
             0.0,
             -0.0,

@@ -57,3 +57,13 @@ pub use nalgebra;
 // The same tests run natively and, through this, in a headless browser.
 #[cfg(all(test, target_family = "wasm"))]
 wasm_bindgen_test::wasm_bindgen_test_configure!(run_in_browser);
+
+/// The unit tests' small generator (Marsaglia's xorshift64): the next number of the fixed
+/// sequence from `state`, which it advances.
+#[cfg(test)]
+pub(crate) fn xorshift64(state: &mut u64) -> u64 {
+    *state ^= *state << 13;
+    *state ^= *state >> 7;
+    *state ^= *state << 17;
+    *state
+}

@@ -71,7 +71,7 @@ use crate::cost::{Bounds, Weights, check_range, increment_box};
 use crate::error::CoreError;
 use crate::kinematics::{RobotGeometry, SERIES_THRESHOLD, ShapeTerms, wrap_angle};
 use crate::model::{CONTROL_DIM, Horizon, STATE_DIM};
-use crate::solver::swarm::SwarmObjective;
+use crate::solver::swarm::{SwarmObjective, pick};
 use crate::solver::{QpsoSettings, QpsoSolver, Solution, SwarmObserver};
 use crate::trajectory::ReferenceWindow;
 
@@ -178,14 +178,6 @@ const LANES: usize = 4;
 
 /// One value per particle of a block of [`LANES`].
 type Lanes = [f64; LANES];
-
-/// `a` where `mask` is all ones, `b` where it is zero: the bits of one of them, chosen by bit
-/// operations rather than a branch (which the compiler would otherwise form, moving each side's
-/// computation under it, and then not vectorise the lanes).
-#[inline(always)]
-fn pick(mask: u64, a: f64, b: f64) -> f64 {
-    f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask))
-}
 
 /// `b` if `a < b`, else `a`: [`f64::max`] wherever `a` is not NaN (the rollout's first
 /// arguments never are), ties included (libm's `fmax` returns its first argument then too), in one
@@ -1325,11 +1317,8 @@ mod tests {
         // the edges of libm's two tests.
         let mut seed = 0x2545_f491_4f6c_dd1d_u64;
         let mut uniform = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
             #[allow(clippy::cast_precision_loss)]
-            let u = (seed >> 11) as f64 / (1_u64 << 53) as f64;
+            let u = (crate::xorshift64(&mut seed) >> 11) as f64 / (1_u64 << 53) as f64;
             2.0 * u - 1.0
         };
         let mut cases = vec![

@@ -115,6 +115,14 @@ pub(crate) fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
     if x > hi { hi } else { x }
 }
 
+/// `a` where `mask` is all ones, `b` where it is zero: the bits of one of them, chosen by bit
+/// operations rather than a branch (which the compiler would otherwise form, moving each side's
+/// computation under it, and then not vectorise the lanes).
+#[inline(always)]
+pub(crate) fn pick(mask: u64, a: f64, b: f64) -> f64 {
+    f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask))
+}
+
 /// Linear rows `|a·x − mid| ≤ half`, every one two-sided and finite.
 #[derive(Clone, Debug, Default)]
 struct RowBlock {
@@ -481,9 +489,6 @@ impl Particles {
     /// whether a random particle improves is a coin flip the processor cannot predict.
     pub fn keep_better(&mut self) {
         let count = self.count;
-        let select = |mask: u64, new: f64, old: f64| {
-            f64::from_bits((new.to_bits() & mask) | (old.to_bits() & !mask))
-        };
         if self.best.len() == 2 * count {
             // Md = 1 (Table 1): the costs and both coordinates in one pass.
             let (b0, b1) = self.best.split_at_mut(count);
@@ -494,9 +499,9 @@ impl Particles {
                 .zip(x0.iter().zip(x1))
             {
                 let mask = 0u64.wrapping_sub(u64::from(c < *bc));
-                *bc = select(mask, c, *bc);
-                *b0 = select(mask, x0, *b0);
-                *b1 = select(mask, x1, *b1);
+                *bc = pick(mask, c, *bc);
+                *b0 = pick(mask, x0, *b0);
+                *b1 = pick(mask, x1, *b1);
             }
             return;
         }
@@ -511,7 +516,7 @@ impl Particles {
         for (d, best) in self.best.chunks_exact_mut(count).enumerate() {
             let position = &self.position[d * count..(d + 1) * count];
             for ((b, &x), &mask) in best.iter_mut().zip(position).zip(&self.improved) {
-                *b = select(mask, x, *b);
+                *b = pick(mask, x, *b);
             }
         }
         for ((bc, &c), &mask) in self
@@ -520,7 +525,7 @@ impl Particles {
             .zip(&self.cost)
             .zip(&self.improved)
         {
-            *bc = select(mask, c, *bc);
+            *bc = pick(mask, c, *bc);
         }
     }
 
@@ -1016,15 +1021,11 @@ mod tests {
         // NaNs anywhere: the leader of a plain scan that keeps the first strictly lower cost.
         let values = [3.0, 1.0, f64::NAN, 1.0, -0.0, 0.0, 2.5, -1.0, -1.0, 7.0];
         let mut state = 0x2545_f491_4f6c_dd1d_u64;
-        let mut pick = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            values[usize::try_from(state % 10).expect("small")]
-        };
+        let mut draw =
+            || values[usize::try_from(crate::xorshift64(&mut state) % 10).expect("small")];
         for count in 1..=13 {
             for _ in 0..200 {
-                let costs: Vec<f64> = (0..count).map(|_| pick()).collect();
+                let costs: Vec<f64> = (0..count).map(|_| draw()).collect();
                 let mut scan = 0;
                 for (i, &c) in costs.iter().enumerate() {
                     if c < costs[scan] {
@@ -1051,19 +1052,15 @@ mod tests {
         // Md = 1's one pass against the rule itself, with ties, signed zeros and NaNs.
         let values = [3.0, 1.0, f64::NAN, 1.0, -0.0, 0.0, 2.5, -1.0, 7.0];
         let mut state = 0x9e37_79b9_7f4a_7c15_u64;
-        let mut pick = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            values[usize::try_from(state % 9).expect("small")]
-        };
+        let mut draw =
+            || values[usize::try_from(crate::xorshift64(&mut state) % 9).expect("small")];
         for count in 1..=9 {
             let mut p = Particles {
                 count,
-                position: (0..2 * count).map(|_| pick()).collect(),
-                cost: (0..count).map(|_| pick()).collect(),
-                best: (0..2 * count).map(|_| pick()).collect(),
-                best_cost: (0..count).map(|_| pick()).collect(),
+                position: (0..2 * count).map(|_| draw()).collect(),
+                cost: (0..count).map(|_| draw()).collect(),
+                best: (0..2 * count).map(|_| draw()).collect(),
+                best_cost: (0..count).map(|_| draw()).collect(),
                 leader: 0,
                 improved: Vec::new(),
             };

@@ -773,12 +773,16 @@ pub struct ScaConfig {
     /// How long to wait for the reply to power on/off, ms: the SDK waits 256× longer for
     /// these (`CanPowertime` against `CanOvertime`). Default 2000.
     pub power_timeout_ms: u64,
-    /// How often [`Actuator::poll`](crate::servo::Actuator::poll) sends a heartbeat, ms. Default 100.
+    /// How often [`Actuator::poll`] sends a heartbeat, ms. Default 100.
+    ///
+    /// [`Actuator::poll`]: crate::servo::Actuator::poll
     pub heartbeat_interval_ms: u64,
     /// How long the heartbeat's reply may take, ms. Default 20.
     pub heartbeat_timeout_ms: u64,
-    /// Whether [`Actuator::poll`](crate::servo::Actuator::poll) also reads the alarm word with each heartbeat and fails with
+    /// Whether [`Actuator::poll`] also reads the alarm word with each heartbeat and fails with
     /// [`RigError::Alarm`] when it is not zero. Default true.
+    ///
+    /// [`Actuator::poll`]: crate::servo::Actuator::poll
     pub poll_alarms: bool,
     /// Motor turns per unit of the actuator's IQ24 position (and of its speed, whose rpm are
     /// the same unit per minute).
@@ -808,16 +812,23 @@ pub struct ScaConfig {
     /// drive ignores larger steps and raises alarm 0x0200 (wiki appendix D), so the driver
     /// refuses them first. Default 1.0.
     pub max_step: f64,
-    /// Whether [`Actuator::read`](crate::servo::Actuator::read) uses the combined read `94` (one round trip, 2⁻¹⁶ turn and
+    /// Whether [`Actuator::read`] uses the combined read `94` (one round trip, 2⁻¹⁶ turn and
     /// 2⁻¹⁴ per-unit resolution) instead of `06`, `05`, `04` (three round trips, IQ24).
     /// Default true.
+    ///
+    /// [`Actuator::read`]: crate::servo::Actuator::read
     pub combined_read: bool,
-    /// Whether [`Actuator::enable`](crate::servo::Actuator::enable) clears latched alarms before powering on. Default false:
-    /// an alarm at enable is reported, and [`Actuator::clear_faults`](crate::servo::Actuator::clear_faults) clears it on purpose.
+    /// Whether [`Actuator::enable`] clears latched alarms before powering on. Default false:
+    /// an alarm at enable is reported, and [`Actuator::clear_faults`] clears it on purpose.
+    ///
+    /// [`Actuator::enable`]: crate::servo::Actuator::enable
+    /// [`Actuator::clear_faults`]: crate::servo::Actuator::clear_faults
     pub clear_alarms_on_enable: bool,
-    /// Position limits `[lower, upper]`, motor turns, that [`Actuator::enable`](crate::servo::Actuator::enable) programs into
+    /// Position limits `[lower, upper]`, motor turns, that [`Actuator::enable`] programs into
     /// the drive (`84`, `83`) and enables (`8C 01`); also checked before sending a target.
     /// Default none (the drive's own settings are left alone).
+    ///
+    /// [`Actuator::enable`]: crate::servo::Actuator::enable
     pub drive_limits: Option<[f64; 2]>,
     /// How many times a request that timed out is sent again during enable before the
     /// actuator counts as not answering. Default 2.
